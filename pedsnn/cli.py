@@ -1,0 +1,56 @@
+"""The `pedsnn` command. Each subcommand lives in its own module, which defines
+`add_arguments(parser)` and `main(args) -> int | None`; only the chosen module is imported."""
+
+import argparse
+import importlib
+import sys
+
+from .errors import PedsnnError
+
+COMMANDS = {
+    "convert": ("pedsnn.convert", "RGB video / frame folder / JAAD root -> DVS events and DVS-PedX frames"),
+    "synth": ("pedsnn.synth", "write the embedded three-domain demo dataset"),
+    "train": ("pedsnn.train", "train the Conv-SNN from a config"),
+    "evaluate": ("pedsnn.evaluate", "evaluate a checkpoint on the test splits"),
+    "audit": ("pedsnn.data.audit", "leakage audit of a split manifest or a dataset"),
+    "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols -> report"),
+    "bench": ("pedsnn.bench", "benchmarks (emulator, train, stream) -> JSON"),
+    "predict": ("pedsnn.predict", "crossing probability per frame, e.g. streamed from a video"),
+}
+
+
+def build_parser(command=None):
+    parser = argparse.ArgumentParser(prog="pedsnn", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"pedsnn {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        if name == command:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    command = command if command in COMMANDS else None
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        rc = importlib.import_module(COMMANDS[args.command][0]).main(args)
+    except PedsnnError as e:
+        print(f"pedsnn {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"pedsnn {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""One flat configuration whose defaults are the paper's values (SPEC §3–§5).
+
+`configs/paper.yaml` lists the same values; a run loads a YAML file, applies command-line
+overrides (`--lr 0.001`, `--protocol paper`), validates every key and type, and saves the
+resolved config into its run directory.
+"""
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .errors import PedsnnError
+
+PAPER_YAML = Path(__file__).parent / "configs" / "paper.yaml"
+DOMAINS = ("jaad", "carla_normal", "carla_adverse")
+
+
+@dataclass
+class Config:
+    # data roots (DVS-PedX layout), any of them optional
+    jaad: str | None = None
+    carla_normal: str | None = None
+    carla_adverse: str | None = None
+    cache_dir: str | None = None  # default: <run_dir>/../.cache or ~/.cache/pedsnn
+    frame_size: int = 64
+    T: int = 9
+    stride: int = 4
+    # protocol and split
+    protocol: str = "grouped"  # grouped | paper
+    jaad_split: str = "protocol"  # protocol | official (JAAD split_ids lists)
+    jaad_split_ids: str | None = None  # folder with train.txt/val.txt/test.txt for jaad_split=official
+    split: list[float] = field(default_factory=lambda: [0.70, 0.15, 0.15])
+    oversample_jaad: bool = True
+    augment: bool = True
+    flip_p: float = 0.5
+    brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
+    crop: int = 56
+    # model
+    tau: float = 2.0
+    v_th: float = 0.5
+    v_leak: float = 0.0
+    surrogate_scale: float = 0.3
+    fast: bool = True  # fused training path (identical results to the reference loop)
+    # optimisation
+    epochs: int = 15
+    batch_size: int = 32
+    lr: float = 5e-3
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    eps: float = 1e-8
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    class_weights: bool = True
+    plateau_factor: float = 0.5
+    plateau_patience: int = 2
+    early_stop_patience: int = 5
+    early_stop_delta: float = 0.001
+    seed: int = 42
+    workers: int = 2
+    threads: int = 0  # torch intra-op threads in the main process; 0 = torch default
+    device: str = "cpu"
+    # evaluation
+    bootstrap: int = 1000
+    max_train_clips: int | None = None  # subsample the training split per epoch (quick runs)
+
+
+CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"), "device": None}
+
+
+def field_types():
+    hints = typing.get_type_hints(Config)
+    return {f.name: hints[f.name] for f in dataclasses.fields(Config)}
+
+
+def _coerce(key, value, tp):
+    """Check `value` against the annotated type `tp`; ints are accepted for floats."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return None
+        tp = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise PedsnnError(f"config key '{key}': expected a list, got {value!r}")
+        return [_coerce(key, v, args[0]) for v in value]
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise PedsnnError(f"config key '{key}': expected true/false, got {value!r}")
+        return value
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp is float and isinstance(value, str):  # YAML 1.1 reads "1e-3" as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    if tp in (int, float, str) and (not isinstance(value, tp) or isinstance(value, bool)):
+        raise PedsnnError(f"config key '{key}': expected {tp.__name__}, got {value!r}")
+    return value
+
+
+def validate(cfg: Config) -> Config:
+    for k, choices in CHOICES.items():
+        if choices and getattr(cfg, k) not in choices:
+            raise PedsnnError(f"config key '{k}': must be one of {', '.join(choices)}, got {getattr(cfg, k)!r}")
+    if len(cfg.split) != 3 or any(s <= 0 for s in cfg.split) or abs(sum(cfg.split) - 1) > 1e-6:
+        raise PedsnnError(f"config key 'split': three positive ratios summing to 1, got {cfg.split}")
+    for k in ("T", "stride", "frame_size", "epochs", "batch_size"):
+        if getattr(cfg, k) < 1:
+            raise PedsnnError(f"config key '{k}': must be >= 1, got {getattr(cfg, k)}")
+    if not 0 < cfg.crop <= cfg.frame_size:
+        raise PedsnnError(f"config key 'crop': must be in 1..frame_size, got {cfg.crop}")
+    if cfg.lr <= 0 or cfg.tau <= 0:
+        raise PedsnnError("config keys 'lr' and 'tau' must be positive")
+    return cfg
+
+
+def from_dict(d: dict, base: Config | None = None, source: str = "config") -> Config:
+    types = field_types()
+    values = dataclasses.asdict(base or Config())
+    for k, v in (d or {}).items():
+        if k not in types:
+            raise PedsnnError(f"{source}: unknown config key '{k}'")
+        values[k] = _coerce(k, v, types[k])
+    return validate(Config(**values))
+
+
+def load(path=None, overrides: dict | None = None) -> Config:
+    """Load a YAML config (default: the shipped paper config) and apply overrides."""
+    path = Path(path) if path else PAPER_YAML
+    try:
+        d = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise PedsnnError(f"{path}: config file not found") from None
+    except yaml.YAMLError as e:
+        raise PedsnnError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(d, dict):
+        raise PedsnnError(f"{path}: expected a mapping of config keys")
+    cfg = from_dict(d, source=str(path))
+    return from_dict(overrides or {}, base=cfg, source="command line")
+
+
+def save(cfg: Config, path):
+    from .atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False))
+
+
+def add_override_args(parser):
+    """Add one `--key VALUE` option per config field (VALUE parsed as YAML: 1e-3, true, [1,2])."""
+    g = parser.add_argument_group("config overrides (defaults from the config file)")
+    for name in field_types():
+        g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+
+
+def overrides_from_args(args) -> dict:
+    out = {}
+    for name in field_types():
+        raw = getattr(args, f"cfg_{name}", None)
+        if raw is not None:
+            try:
+                out[name] = yaml.safe_load(raw)
+            except yaml.YAMLError:
+                raise PedsnnError(f"--{name.replace('_', '-')}: cannot parse {raw!r}") from None
+            if raw.lower() in ("none", "null", "~"):
+                out[name] = None
+            elif isinstance(out[name], str):
+                out[name] = raw
+    return out

@@ -1,0 +1,47 @@
+# The paper's values (SPEC §3-§5). Every key can be overridden: pedsnn train --lr 0.001
+jaad: null
+carla_normal: null
+carla_adverse: null
+cache_dir: null
+frame_size: 64
+T: 9
+stride: 4
+protocol: grouped
+jaad_split: protocol
+jaad_split_ids: null
+split:
+- 0.7
+- 0.15
+- 0.15
+oversample_jaad: true
+augment: true
+flip_p: 0.5
+brightness:
+- 0.8
+- 1.2
+crop: 56
+tau: 2.0
+v_th: 0.5
+v_leak: 0.0
+surrogate_scale: 0.3
+fast: true
+epochs: 15
+batch_size: 32
+lr: 0.005
+betas:
+- 0.9
+- 0.999
+eps: 1.0e-08
+weight_decay: 0.0001
+grad_clip: 1.0
+class_weights: true
+plateau_factor: 0.5
+plateau_patience: 2
+early_stop_patience: 5
+early_stop_delta: 0.001
+seed: 42
+workers: 2
+threads: 0
+device: cpu
+bootstrap: 1000
+max_train_clips: null
