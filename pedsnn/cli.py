@@ -1,5 +1,8 @@
-"""The `pedsnn` command. Each subcommand lives in its own module, which defines
-`add_arguments(parser)` and `main(args) -> int | None`; only the chosen module is imported."""
+"""The `pedsnn` command.
+
+Each subcommand lives in its own module, which defines `add_arguments(parser)` and
+`main(args) -> int | None`; only the chosen module is imported, so `pedsnn --help` is instant.
+"""
 
 import argparse
 import importlib
@@ -20,7 +23,7 @@ COMMANDS = {
 
 
 def build_parser(command=None):
-    parser = argparse.ArgumentParser(prog="pedsnn", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="pedsnn", description="Pedestrian crossing intent from event-camera data with a Conv-SNN.")
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"pedsnn {__version__}")

@@ -1,0 +1,47 @@
+"""Clip-consistent augmentation (SPEC §4): one draw per clip, applied identically to all T frames,
+so the frame-to-frame dynamics the LIF neurons integrate stay intact. JAAD training clips only.
+
+Functional: `params = draw(rng, cfg)` then `apply(clip, params)`; the datasets derive `rng` from
+(seed, epoch, item) so a clip's augmentation does not depend on worker count or order.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AugParams:
+    flip: bool
+    brightness: float
+    crop_i: int  # row offset of the crop
+    crop_j: int  # column offset
+    crop: int  # crop side (56); 0 or >= frame size = no crop
+
+
+IDENTITY = AugParams(False, 1.0, 0, 0, 0)
+
+
+def draw(rng: np.random.Generator, cfg) -> AugParams:
+    """Horizontal flip with p=cfg.flip_p, brightness U(cfg.brightness), crop offset uniform in {0..S-crop}^2."""
+    flip = bool(rng.random() < cfg.flip_p)
+    lo, hi = cfg.brightness
+    b = float(rng.uniform(lo, hi))
+    margin = cfg.frame_size - cfg.crop
+    i, j = (int(v) for v in rng.integers(0, margin + 1, size=2))
+    return AugParams(flip, b, i, j, cfg.crop)
+
+
+def apply(clip: np.ndarray, p: AugParams) -> np.ndarray:
+    """Augment a float clip [..., H, W] in 0..1 (all leading frames/channels alike) -> new array."""
+    x = np.asarray(clip, dtype=np.float32)
+    H, W = x.shape[-2:]
+    if p.flip:
+        x = x[..., ::-1]
+    if p.crop and p.crop < min(H, W):
+        # crop then nearest-neighbour resize back: source index floor(k * crop / size), as cv2.INTER_NEAREST
+        rows = p.crop_i + (np.arange(H) * p.crop) // H
+        cols = p.crop_j + (np.arange(W) * p.crop) // W
+        x = x[..., rows[:, None], cols[None, :]]
+    x = np.clip(x * np.float32(p.brightness), 0.0, 1.0)
+    return np.ascontiguousarray(x, dtype=np.float32)

@@ -1,0 +1,143 @@
+"""64x64 grey frame cache (SPEC §3).
+
+Each sequence is decoded once (grey, then cv2.resize INTER_AREA to frame_size x frame_size) and
+stored as `<cache_dir>/<name>-<hash of source path>.npz` holding `frames` uint8 [F, S, S],
+`labels` and `key`. The key hashes the source path, the frame file names, sizes and mtimes and
+the preprocessing parameters; a cache file whose key differs is rebuilt, an unchanged one is
+loaded without touching the source images. Files are written atomically, so a killed run never
+leaves a half-written cache.
+"""
+
+import hashlib
+import json
+import os
+import re
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from ..atomic import atomic_path
+from ..errors import PedsnnError
+from .dvspedx import Sequence, SequenceSource
+
+CACHE_VERSION = 1  # bump when the preprocessing below changes meaning
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def default_cache_dir(cfg, run_dir=None) -> Path:
+    if cfg.cache_dir:
+        return Path(cfg.cache_dir).expanduser()
+    if run_dir is not None:
+        return Path(run_dir).resolve().parent / ".cache"
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "pedsnn"
+
+
+def preprocessing_params(frame_size: int) -> dict:
+    return {"version": CACHE_VERSION, "grey": "IMREAD_GRAYSCALE", "resize": "INTER_AREA", "size": frame_size}
+
+
+def cache_key(src: SequenceSource, frame_size: int) -> str:
+    desc = {
+        "path": str(Path(src.path).resolve()),
+        "files": [[f.name, s, m] for f, s, m in zip(src.files, src.sizes, src.mtimes)],
+        "params": preprocessing_params(frame_size),
+    }
+    return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
+
+
+def cache_file(src: SequenceSource, cache_dir) -> Path:
+    # named by the source path only, so a changed input replaces its old entry instead of piling up
+    tag = hashlib.sha256(str(Path(src.path).resolve()).encode()).hexdigest()[:16]
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", src.id)[-80:]
+    return Path(cache_dir) / f"{name}-{tag}.npz"
+
+
+def _check_complete(path: Path, data: bytes):
+    """OpenCV decodes truncated PNG/JPEG files with only a warning; catch them here."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if not data.rstrip(b"\x00")[-8:] == _PNG_END:
+            raise PedsnnError(f"{path}: truncated PNG image (no IEND chunk)")
+    elif data[:2] == b"\xff\xd8":
+        if not data.rstrip(b"\x00\r\n ")[-2:] == b"\xff\xd9":
+            raise PedsnnError(f"{path}: truncated JPEG image (no end-of-image marker)")
+
+
+def _decode(path: Path) -> np.ndarray:
+    """One image file -> grey uint8 [H, W]; PedsnnError naming the file when unreadable."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise PedsnnError(f"{path}: cannot read image ({e.strerror or e})") from None
+    _check_complete(path, data)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise PedsnnError(f"{path}: not a readable image")
+    if img.dtype != np.uint8:  # 16-bit PNGs
+        img = (img >> 8).astype(np.uint8)
+    return img
+
+
+def _load_frame(path: Path, size: int) -> np.ndarray:
+    img = _decode(path)
+    if img.shape != (size, size):
+        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    return img
+
+
+def build(src: SequenceSource, frame_size: int, pool=None) -> np.ndarray:
+    """Decode and resize every frame of `src` -> uint8 [F, S, S]."""
+    if pool is None:
+        frames = [_load_frame(f, frame_size) for f in src.files]
+    else:  # cv2 releases the GIL while decoding, so threads help and stay simple
+        frames = list(pool.map(lambda f: _load_frame(f, frame_size), src.files))
+    return np.stack(frames).astype(np.uint8, copy=False)
+
+
+def _read_cached(path: Path, key: str):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key:
+                return None
+            frames, labels = z["frames"], z["labels"]
+            return frames, (labels if z["labelled"] else None)
+    except (OSError, KeyError, ValueError, EOFError):
+        return None  # missing or unusable entry: rebuild it
+
+
+def load(src: SequenceSource, cache_dir, frame_size: int = 64, pool=None) -> Sequence:
+    """The cached Sequence for `src`, building (and storing) it when absent or stale."""
+    path = cache_file(src, cache_dir)
+    key = cache_key(src, frame_size)
+    hit = _read_cached(path, key) if path.exists() else None
+    if hit is not None:
+        frames, _ = hit
+    else:
+        frames = build(src, frame_size, pool)
+        labels = src.labels if src.labels is not None else np.zeros(0, np.uint8)
+        try:
+            with atomic_path(path) as tmp, open(tmp, "wb") as f:
+                np.savez_compressed(f, frames=frames, labels=labels, labelled=src.labels is not None, key=key)
+        except OSError as e:
+            raise PedsnnError(f"{path.parent}: cannot write the frame cache ({e.strerror or e}); set --cache-dir") from None
+    # labels always come from the (re-parsed) names; the key covers the names anyway
+    return Sequence(id=src.id, domain=src.domain, path=src.path, frames=frames, labels=src.labels)
+
+
+def load_all(sources, cache_dir, frame_size: int = 64, threads: int | None = None, progress=True) -> list[Sequence]:
+    """Load every source through the cache (decoding only what is missing or stale)."""
+    threads = threads or min(8, os.cpu_count() or 1)
+    with ThreadPoolExecutor(threads) if threads > 1 else _NoPool() as pool:
+        bar = tqdm(sources, desc="frames cache", unit="seq", disable=None if progress else True, leave=False)
+        return [load(s, cache_dir, frame_size, pool) for s in bar]
+
+
+class _NoPool:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False

@@ -1,0 +1,189 @@
+"""DVS-PedX layout reader (SPEC §3): find sequence folders under a root and parse frame names.
+
+A sequence folder is any folder (found recursively) holding frames named `{N}-{Y}.png|jpg`
+(N = the first `(\\d+)-` match, Y = the last `-` field, 0 or 1) or unlabelled `{N}.png|jpg`.
+Folders without such a frame are not sequences, so e.g. `rgb/rgb_000001.jpg` next to the DVS
+frames is ignored; any other image file inside a sequence folder is an error naming it, because
+silently dropping frames would shift clips and labels.
+
+This module only looks at names and file metadata; decoding happens in `cache.py`.
+"""
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import DOMAINS
+from ..errors import PedsnnError
+
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg")
+# other images found in a sequence folder are reported, not ignored
+IMAGE_SUFFIXES = FRAME_SUFFIXES + (".bmp", ".tif", ".tiff", ".gif", ".webp")
+_NUMBER = re.compile(r"(\d+)-")
+_UNLABELLED = re.compile(r"\d+")
+
+
+@dataclass(frozen=True)
+class FrameName:
+    number: int
+    label: int | None  # None for unlabelled `{N}.png`
+
+
+@dataclass
+class SequenceSource:
+    """A sequence folder as found on disk: frame files in numeric order plus their labels."""
+
+    id: str  # "<domain>/<folder relative to the root>", unique across domains
+    domain: str
+    path: Path
+    files: list[Path]
+    numbers: np.ndarray  # int64 [F], strictly increasing (gaps allowed: empty-frame filter)
+    labels: np.ndarray | None  # uint8 [F], or None when the frames are unlabelled
+    sizes: list[int]
+    mtimes: list[int]  # ns
+
+    @property
+    def n_frames(self):
+        return len(self.files)
+
+    @property
+    def name(self):
+        return self.path.name
+
+
+@dataclass
+class Sequence:
+    """A cached sequence: grey frames at frame_size x frame_size, uint8."""
+
+    id: str
+    domain: str
+    path: Path
+    frames: np.ndarray  # uint8 [F, 64, 64]
+    labels: np.ndarray | None  # uint8 [F] or None (unlabelled: prediction only)
+
+    @property
+    def n_frames(self):
+        return len(self.frames)
+
+    @property
+    def name(self):
+        return self.path.name
+
+
+def parse_frame_name(name: str) -> FrameName | None:
+    """`12-0.png` -> (12, 0); `frame_12-1.jpg` -> (12, 1); `12.png` -> (12, None); else None."""
+    stem, suffix = os.path.splitext(name)
+    if suffix.lower() not in FRAME_SUFFIXES:
+        return None
+    if _UNLABELLED.fullmatch(stem):
+        return FrameName(int(stem), None)
+    m = _NUMBER.search(stem)
+    if m is None:
+        return None
+    last = stem.rsplit("-", 1)[1]
+    if last not in ("0", "1"):
+        return None
+    return FrameName(int(m.group(1)), int(last))
+
+
+def _is_image(name):
+    return os.path.splitext(name)[1].lower() in IMAGE_SUFFIXES
+
+
+def _read_folder(folder: Path, root: Path, domain: str) -> SequenceSource | None:
+    """The sequence in `folder`, or None when it holds no frame."""
+    entries = sorted((e for e in os.scandir(folder) if e.is_file()), key=lambda e: e.name)
+    parsed, bad = [], []
+    for e in entries:
+        fn = parse_frame_name(e.name)
+        if fn is not None:
+            parsed.append((fn, e))
+        elif _is_image(e.name):
+            bad.append(e.name)
+    if not parsed:
+        return None
+    if bad:
+        shown = ", ".join(bad[:10]) + (f", ... ({len(bad)} in all)" if len(bad) > 10 else "")
+        raise PedsnnError(
+            f"{folder}: image files whose names do not parse as DVS-PedX frames "
+            f"('{{N}}-{{Y}}.png' with Y in 0/1, or '{{N}}.png'): {shown}"
+        )
+    kinds = {fn.label is None for fn, _ in parsed}
+    if len(kinds) > 1:
+        raise PedsnnError(f"{folder}: mixes labelled ('{{N}}-{{Y}}.png') and unlabelled ('{{N}}.png') frame names")
+    parsed.sort(key=lambda p: p[0].number)
+    numbers = np.array([fn.number for fn, _ in parsed], dtype=np.int64)
+    dup = np.unique(numbers[1:][numbers[1:] == numbers[:-1]])
+    if len(dup):
+        names = [e.name for fn, e in parsed if fn.number in set(dup[:5].tolist())]
+        raise PedsnnError(f"{folder}: duplicate frame numbers {dup[:5].tolist()} ({', '.join(names)})")
+    unlabelled = parsed[0][0].label is None
+    stats = [e.stat() for _, e in parsed]
+    rel = folder.relative_to(root).as_posix()
+    return SequenceSource(
+        id=f"{domain}/{root.name if rel == '.' else rel}",
+        domain=domain,
+        path=folder,
+        files=[Path(e.path) for _, e in parsed],
+        numbers=numbers,
+        labels=None if unlabelled else np.array([fn.label for fn, _ in parsed], dtype=np.uint8),
+        sizes=[s.st_size for s in stats],
+        mtimes=[s.st_mtime_ns for s in stats],
+    )
+
+
+def discover(root, domain: str) -> list[SequenceSource]:
+    """All sequence folders under `root` (recursively, sorted by path) for one domain."""
+    root = Path(root).expanduser()
+    if not root.exists():
+        raise PedsnnError(f"{root}: {domain} dataset root does not exist")
+    if not root.is_dir():
+        raise PedsnnError(f"{root}: {domain} dataset root is not a folder")
+    found = []
+    try:
+        if not any(root.iterdir()):
+            raise PedsnnError(f"{root}: {domain} dataset root is empty")
+        for dirpath, dirnames, _ in os.walk(root):
+            # hidden folders are skipped: '.NAME.tmp-PID' is a conversion killed mid-write
+            dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+            seq = _read_folder(Path(dirpath), root, domain)
+            if seq is not None:
+                found.append(seq)
+    except OSError as e:
+        raise PedsnnError(f"{e.filename or root}: cannot read {domain} dataset folder ({e.strerror or e})") from None
+    if not found:
+        raise PedsnnError(
+            f"{root}: no sequence folders found under this {domain} root "
+            "(a sequence folder holds frames named '{N}-{Y}.png' or '{N}.jpg')"
+        )
+    return found
+
+
+def domain_roots(cfg) -> dict[str, str]:
+    """{domain: root} for the domains the config names; at least one is required."""
+    roots = {d: getattr(cfg, d) for d in DOMAINS if getattr(cfg, d)}
+    if not roots:
+        raise PedsnnError("no dataset root given: set at least one of --jaad, --carla-normal, --carla-adverse")
+    return roots
+
+
+def discover_all(cfg) -> list[SequenceSource]:
+    """Sequences of every configured domain, in DOMAINS order."""
+    out = []
+    for domain, root in domain_roots(cfg).items():
+        out.extend(discover(root, domain))
+    return out
+
+
+def require_labels(sequences, purpose="training"):
+    """Refuse unlabelled sequences (usable for prediction only)."""
+    bad = [s for s in sequences if s.labels is None]
+    if bad:
+        shown = ", ".join(str(s.path) for s in bad[:3]) + (f" (+{len(bad) - 3} more)" if len(bad) > 3 else "")
+        raise PedsnnError(
+            f"{shown}: unlabelled frames ('{{N}}.png'); {purpose} needs labelled names '{{N}}-{{Y}}.png' "
+            "(unlabelled sequences can only be used with `pedsnn predict`)"
+        )

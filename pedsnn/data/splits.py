@@ -1,0 +1,397 @@
+"""Train/val/test splits, the split manifest and the leakage audit (SPEC §4).
+
+Protocols, always per domain (each dataset is split independently, as in the paper):
+
+- `paper`: clip-level 70/15/15, stratified by label, seed 42, with sklearn's train_test_split
+  (train vs rest, then rest into val/test). Neighbouring clips share 5 of 9 frames, so nearly every
+  test clip has a near-duplicate in training: the manifest says `leaky: true` and a warning is given.
+- `grouped` (default): whole sequences go to one side. A deterministic iterative assignment: the
+  sequences, in an order shuffled with the seed, go greedily to the split furthest below its
+  clip/crossing/non-crossing targets; then the best single move or pairwise swap is applied while
+  it brings the per-split clip, crossing and non-crossing counts closer to 70/15/15 or gives a
+  split a class it lacks (on small cases this lands within 0.02 of the exhaustive optimum). Every split gets both classes whenever the domain has enough sequences
+  of each class (3 sequences containing crossing clips and 3 containing non-crossing clips).
+- JAAD `official` (cfg.jaad_split="official"): the JAAD split_ids lists (train.txt / val.txt /
+  test.txt in cfg.jaad_split_ids, or its `default/` subfolder); a sequence maps to a video through
+  the `video_NNNN` in its folder name; sequences in no list are left out and reported.
+
+Single-class splits: a training set (all domains together) with one class is a PedsnnError (the
+class weights and the loss need both); a validation or test split with one class, or an empty one,
+only warns — accuracy stays defined and the metrics report ROC-AUC/PR-AUC as undefined there.
+"""
+
+import hashlib
+import json
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+from sklearn.model_selection import train_test_split
+
+from ..config import DOMAINS
+from ..errors import PedsnnError
+from .clips import ClipTable
+
+SPLITS = ("train", "val", "test")
+_PENALTY = 10.0  # cost of a split lacking a class, far above any ratio deviation (< 3)
+_VIDEO_ID = re.compile(r"video_\d+")
+
+
+class DataWarning(UserWarning):
+    """Data issues that do not stop a run (leaky protocol, single-class test split, ...)."""
+
+
+# ---------------------------------------------------------------------------- paper protocol
+
+
+def _tts(idx, y, test_frac, seed, what, warns):
+    """train_test_split with stratification, falling back (with a warning) when impossible."""
+    empty = idx[:0]
+    if len(idx) == 0:
+        return empty, empty
+    try:
+        a, b = train_test_split(idx, test_size=test_frac, stratify=y, random_state=seed)
+        return a, b
+    except ValueError:
+        pass
+    try:
+        a, b = train_test_split(idx, test_size=test_frac, random_state=seed)
+        warns.append(f"{what}: too few clips of one class to stratify; split without stratification")
+        return a, b
+    except ValueError:
+        warns.append(f"{what}: only {len(idx)} clip(s); all kept on the first side")
+        return idx, empty
+
+
+def split_paper(labels, ratios=(0.7, 0.15, 0.15), seed=42, what="", warns=None) -> list[np.ndarray]:
+    """Clip-level stratified split -> [train, val, test] positions into `labels`."""
+    warns = [] if warns is None else warns
+    labels = np.asarray(labels)
+    idx = np.arange(len(labels))
+    rest = ratios[1] + ratios[2]
+    tr, tmp = _tts(idx, labels, rest, seed, f"{what} train/rest", warns)
+    va, te = _tts(tmp, labels[tmp], ratios[2] / rest, seed, f"{what} val/test", warns)
+    return [np.sort(tr), np.sort(va), np.sort(te)]
+
+
+# -------------------------------------------------------------------------- grouped protocol
+
+
+def _make_cost(totals, ratios):
+    """Cost of one split's counts [..., 3] (clips, crossing, non-crossing) for split k."""
+    totals = np.asarray(totals, float)
+    scale = np.maximum(totals, 1.0)
+    targets = np.outer(ratios, totals)  # [3 splits, 3 counts]
+    present = totals[1:] > 0
+
+    def cost(counts, k, penalty=True):
+        c = np.asarray(counts, float)
+        dev = (((c - targets[k]) / scale) ** 2).sum(axis=-1)
+        if penalty:
+            dev = dev + _PENALTY * ((c[..., 1:] == 0) & present).sum(axis=-1)
+        return dev
+
+    return cost
+
+
+def split_grouped(counts, ratios=(0.7, 0.15, 0.15), seed=42, max_steps=10_000) -> np.ndarray:
+    """Assign groups (sequences) to splits. `counts`: int [S, 2] (clips, crossing clips) per group.
+
+    Returns int [S] with 0 = train, 1 = val, 2 = test. Deterministic for a given seed.
+    """
+    counts = np.asarray(counts, dtype=np.int64).reshape(-1, 2)
+    S = len(counts)
+    v = np.stack([counts[:, 0], counts[:, 1], counts[:, 0] - counts[:, 1]], axis=1)  # clips, pos, neg
+    cost = _make_cost(v.sum(0), ratios)
+    assign = np.zeros(S, dtype=np.int64)
+    if S == 0:
+        return assign
+    order = np.random.default_rng(seed).permutation(S)
+    C = np.zeros((3, 3), dtype=np.int64)
+    for s in order:
+        gain = [cost(C[k] + v[s], k, False) - cost(C[k], k, False) for k in range(3)]
+        k = int(np.argmin(gain))
+        assign[s] = k
+        C[k] += v[s]
+
+    for _ in range(max_steps):  # steepest descent over single moves and pairwise swaps
+        base = [cost(C[k], k) for k in range(3)]
+        best, move = -1e-12, None
+        for a in range(3):
+            A = np.flatnonzero(assign == a)
+            if len(A) == 0:
+                continue
+            for b in range(3):
+                if b == a:
+                    continue
+                d = cost(C[a] - v[A], a) + cost(C[b] + v[A], b) - base[a] - base[b]
+                i = int(np.argmin(d))
+                if d[i] < best:
+                    best, move = d[i], ("move", A[i], b)
+                if b > a:
+                    B = np.flatnonzero(assign == b)
+                    if len(B) == 0:
+                        continue
+                    delta = v[B][None, :, :] - v[A][:, None, :]  # [|A|, |B|, 3]: what a gains
+                    d = cost(C[a] + delta, a) + cost(C[b] - delta, b) - base[a] - base[b]
+                    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+                    if d[i, j] < best:
+                        best, move = d[i, j], ("swap", A[i], B[j])
+        if move is None:
+            break
+        if move[0] == "move":
+            _, s, b = move
+            C[assign[s]] -= v[s]
+            C[b] += v[s]
+            assign[s] = b
+        else:
+            _, s, t = move
+            a, b = assign[s], assign[t]
+            C[a] += v[t] - v[s]
+            C[b] += v[s] - v[t]
+            assign[s], assign[t] = b, a
+    return assign
+
+
+# ------------------------------------------------------------------------------ JAAD official
+
+
+def read_official_lists(folder) -> dict[str, set]:
+    """{"train"|"val"|"test": set of video ids} from JAAD split_ids text files."""
+    if folder is None:
+        raise PedsnnError("jaad_split=official needs --jaad-split-ids FOLDER (with train.txt, val.txt, test.txt)")
+    folder = Path(folder).expanduser()
+    if not (folder / "train.txt").exists() and (folder / "default" / "train.txt").exists():
+        folder = folder / "default"
+    out = {}
+    for name in SPLITS:
+        p = folder / f"{name}.txt"
+        try:
+            out[name] = {line.strip() for line in p.read_text().splitlines() if line.strip()}
+        except OSError:
+            raise PedsnnError(f"{p}: JAAD split list not found") from None
+    both = (out["train"] & out["val"]) | (out["train"] & out["test"]) | (out["val"] & out["test"])
+    if both:
+        raise PedsnnError(f"{folder}: videos listed in more than one split: {sorted(both)[:5]}")
+    return out
+
+
+def split_official(seq_ids, lists) -> np.ndarray:
+    """Split index per sequence (0/1/2) or -1 for a sequence in no list."""
+    where = {vid: k for k, name in enumerate(SPLITS) for vid in lists[name]}
+    out = []
+    for sid in seq_ids:
+        m = _VIDEO_ID.findall(sid)
+        out.append(where.get(m[-1], -1) if m else -1)
+    return np.array(out, dtype=np.int64)
+
+
+# ------------------------------------------------------------------------------------ driver
+
+
+def make_splits(table: ClipTable, sequences, cfg):
+    """-> (splits {"train","val","test": sorted index arrays into table}, info).
+
+    info: {"methods": {domain: method}, "unassigned": {domain: [ids]}, "warnings": [...]}.
+    """
+    ratios = tuple(cfg.split)
+    warns, methods, unassigned = [], {}, {}
+    parts = {name: [] for name in SPLITS}
+    lists = read_official_lists(cfg.jaad_split_ids) if cfg.jaad_split == "official" else None
+    for domain in DOMAINS:
+        rows = np.flatnonzero(table.domain == domain)
+        if len(rows) == 0:
+            continue
+        if domain == "jaad" and lists is not None:
+            methods[domain] = "official"
+            seqs = np.unique(table.seq[rows])
+            side = split_official([sequences[s].id for s in seqs], lists)
+            if (side < 0).all():
+                raise PedsnnError(
+                    f"{cfg.jaad_split_ids}: no JAAD sequence folder matches a video id of the official lists "
+                    "(folder names must contain 'video_NNNN')"
+                )
+            unassigned[domain] = [sequences[s].id for s in seqs[side < 0]]
+            if unassigned[domain]:
+                warns.append(f"jaad: {len(unassigned[domain])} sequence(s) in no official split list were left out")
+            seq_side = dict(zip(seqs.tolist(), side.tolist()))
+            row_side = np.array([seq_side[s] for s in table.seq[rows]])
+            for k, name in enumerate(SPLITS):
+                parts[name].append(rows[row_side == k])
+        elif cfg.protocol == "paper":
+            methods[domain] = "paper"
+            for name, pos in zip(SPLITS, split_paper(table.label[rows], ratios, cfg.seed, domain, warns)):
+                parts[name].append(rows[pos])
+        else:
+            methods[domain] = "grouped"
+            seqs, inv = np.unique(table.seq[rows], return_inverse=True)
+            counts = np.stack([np.bincount(inv), np.bincount(inv, weights=table.label[rows])], 1)
+            side = split_grouped(counts, ratios, cfg.seed)[inv]
+            for k, name in enumerate(SPLITS):
+                parts[name].append(rows[side == k])
+    splits = {
+        name: np.sort(np.concatenate(p)).astype(np.int64) if p else np.zeros(0, np.int64)
+        for name, p in parts.items()
+    }
+    check_classes(table, splits, warns)
+    return splits, {"methods": methods, "unassigned": unassigned, "warnings": warns}
+
+
+def check_classes(table: ClipTable, splits, warns):
+    """Training needs both classes; val/test with one class or none only warn."""
+    y = table.label[splits["train"]]
+    if len(y) == 0:
+        raise PedsnnError("the training split is empty (too few sequences or clips)")
+    present = set(np.unique(y).tolist())
+    if present != {0, 1}:
+        only = "crossing (1)" if present == {1} else "non-crossing (0)"
+        raise PedsnnError(
+            f"the training split holds only {only} clips ({len(y)} clips); training and the class "
+            "weights need both classes: add sequences of the other class"
+        )
+    if len(set(table.label[splits["val"]].tolist())) < 2:
+        warns.append("the validation split has fewer than two classes; validation F1 may be undefined")
+    for domain in DOMAINS:
+        rows = splits["test"][table.domain[splits["test"]] == domain]
+        if not (table.domain == domain).any():
+            continue
+        if len(rows) == 0:
+            warns.append(f"{domain}: empty test split (too few sequences); it is reported as absent")
+        elif len(set(table.label[rows].tolist())) < 2:
+            warns.append(f"{domain}: test split holds one class only; ROC-AUC and PR-AUC are undefined there")
+
+
+# ----------------------------------------------------------------------------- leakage audit
+
+
+def _fractions(test_seq, test_start, train_by_seq, T, stride):
+    n = len(test_seq)
+    from_train = sharing = adjacent = 0
+    for seq in np.unique(test_seq):
+        starts = test_start[test_seq == seq]
+        tr = train_by_seq.get(int(seq))
+        if tr is None:
+            continue
+        from_train += len(starts)
+        lo = np.searchsorted(tr, starts - T + 1, "left")
+        hi = np.searchsorted(tr, starts + T, "left")
+        sharing += int((hi > lo).sum())  # a training start within T-1 frames: overlapping frames
+        near = np.zeros(len(starts), bool)
+        for d in {stride, T}:  # one stride apart, or frame ranges that touch
+            near |= np.isin(starts - d, tr) | np.isin(starts + d, tr)
+        adjacent += int(near.sum())
+    f = (lambda k: k / n) if n else (lambda k: 0.0)
+    return {
+        "test_clips_from_train_sequences": f(from_train),
+        "test_clips_sharing_frames_with_train": f(sharing),
+        "test_clips_adjacent_to_train": f(adjacent),
+    }
+
+
+def leakage_audit(table: ClipTable, splits, T=9, stride=4):
+    """-> (overall fractions, {domain: fractions + n_test}) over the test clips."""
+    train = splits["train"]
+    train_by_seq = {}
+    for seq in np.unique(table.seq[train]):
+        train_by_seq[int(seq)] = np.sort(table.start[train][table.seq[train] == seq])
+    test = splits["test"]
+    overall = _fractions(table.seq[test], table.start[test], train_by_seq, T, stride)
+    per_domain = {}
+    for domain in DOMAINS:
+        rows = test[table.domain[test] == domain]
+        if (table.domain == domain).any():
+            per_domain[domain] = {"n_test": int(len(rows)), **_fractions(table.seq[rows], table.start[rows], train_by_seq, T, stride)}
+    return overall, per_domain
+
+
+# ---------------------------------------------------------------------------------- manifest
+
+
+def assignment(table: ClipTable, splits, sequences) -> dict:
+    """{domain: {split: {sequence id: [clip starts]}}} — what the hash covers."""
+    out = {}
+    for name in SPLITS:
+        rows = splits[name]
+        for r in rows:
+            d, sid = str(table.domain[r]), sequences[table.seq[r]].id
+            out.setdefault(d, {n: {} for n in SPLITS})[name].setdefault(sid, []).append(int(table.start[r]))
+    return out
+
+
+def assignment_hash(assign: dict) -> str:
+    canon = {d: {n: {s: sorted(v) for s, v in sorted(sp.items())} for n, sp in dd.items()} for d, dd in assign.items()}
+    return hashlib.sha256(json.dumps(canon, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def split_manifest(cfg, sequences, table: ClipTable, splits, info, audit=None) -> dict:
+    overall, per_domain = audit if audit is not None else leakage_audit(table, splits, cfg.T, cfg.stride)
+    assign = assignment(table, splits, sequences)
+    domains = {}
+    for domain, method in info["methods"].items():
+        entry = {"method": method, "sequences": sum(1 for s in sequences if s.domain == domain)}
+        for name in SPLITS:
+            rows = splits[name][table.domain[splits[name]] == domain]
+            entry[name] = {
+                "sequences": sorted({sequences[s].id for s in table.seq[rows]}),
+                "clips": int(len(rows)),
+                "crossing_clips": int(table.label[rows].sum()),
+            }
+        domains[domain] = entry
+    leaky = any(m == "paper" for m in info["methods"].values())
+    return {
+        "protocol": cfg.protocol,
+        "jaad_split": cfg.jaad_split,
+        "leaky": leaky,
+        "seed": cfg.seed,
+        "T": cfg.T,
+        "stride": cfg.stride,
+        "ratios": list(cfg.split),
+        "hash": assignment_hash(assign),
+        "domains": domains,
+        "skipped_short_sequences": {d: len(v) for d, v in table.skipped.items()},
+        "skipped_short_ids": table.skipped,
+        "unassigned_sequences": info.get("unassigned", {}),
+        "audit": overall,
+        "audit_per_domain": per_domain,
+        "warnings": list(info.get("warnings", [])),
+        "assignment": assign,
+    }
+
+
+def leak_warning(manifest) -> str | None:
+    if not manifest["leaky"]:
+        return None
+    share = manifest["audit"]["test_clips_sharing_frames_with_train"]
+    return (
+        f"protocol 'paper' splits clips, not sequences: {share:.1%} of test clips share frames with a "
+        "training clip, so test scores are optimistic (leaky: true in the split manifest); "
+        "use --protocol grouped for a leakage-free estimate"
+    )
+
+
+def emit_warnings(manifest):
+    for msg in manifest["warnings"]:  # includes the leak warning (see datasets.plan)
+        warnings.warn(msg, DataWarning, stacklevel=3)
+
+
+def table_from_manifest(manifest):
+    """Rebuild (table, splits) from a manifest's assignment, for `pedsnn audit MANIFEST`."""
+    ids, cols, split_rows = {}, {"domain": [], "seq": [], "start": []}, {n: [] for n in SPLITS}
+    for domain, by_split in manifest["assignment"].items():
+        for name in SPLITS:
+            for sid, starts in by_split.get(name, {}).items():
+                i = ids.setdefault(sid, len(ids))
+                first = len(cols["seq"])
+                cols["domain"] += [domain] * len(starts)
+                cols["seq"] += [i] * len(starts)
+                cols["start"] += list(starts)
+                split_rows[name].extend(range(first, first + len(starts)))
+    n = len(cols["seq"])
+    table = ClipTable(
+        np.array(cols["domain"], dtype="<U16"),
+        np.array(cols["seq"], dtype=np.int64),
+        np.array(cols["start"], dtype=np.int64),
+        np.full(n, -1, dtype=np.int64),
+    )
+    return table, {k: np.array(v, dtype=np.int64) for k, v in split_rows.items()}

@@ -1,0 +1,86 @@
+"""`pedsnn bench emulator`: the fast emulator against the torch reference (v2e's way), side by side.
+
+Real footage (`../shared/data/video/vtest.avi`, 10 fps) is decoded and pre-processed once, then
+each emulator runs the same frames on one thread with the default (paper) parameters and the same
+seed; only `generate_events` is timed. The events of the two must be identical.
+The *_fps fields are wall-clock; *_fps_cpu divide by the process's CPU time instead, which is the
+fairer single-core figure when other jobs share the machine.
+"""
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import PedsnnError
+from .emulate import EventEmulator, preprocess
+
+VIDEO = Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "vtest.avi"
+SIZES = ((960, 540), (320, 180))
+
+
+def read_frames(path, n):
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise PedsnnError(f"{path}: cannot open the benchmark video")
+    fps = cap.get(cv2.CAP_PROP_FPS) or 10.0
+    frames = []
+    while len(frames) < n:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    if len(frames) < 2:
+        raise PedsnnError(f"{path}: could not read frames for the benchmark")
+    return frames, fps
+
+
+def _run(emulator, frames, fps):
+    """(wall seconds, CPU seconds, events per frame); CPU time is what one core costs on a loaded machine."""
+    out = []
+    start, cpu = time.perf_counter(), time.process_time()
+    for i, f in enumerate(frames):
+        out.append(emulator.generate_events(f, i / fps))
+    return time.perf_counter() - start, time.process_time() - cpu, out
+
+
+def bench_size(bgr_frames, fps, width, height, seed=0):
+    from .reference import ReferenceEmulator
+
+    frames = [preprocess(f, width, height) for f in bgr_frames]
+    fast_s, fast_cpu, fast_ev = _run(EventEmulator(width, height, seed=seed), frames, fps)
+    ref_s, ref_cpu, ref_ev = _run(ReferenceEmulator(width, height, seed=seed), frames, fps)
+    for i, (a, b) in enumerate(zip(fast_ev, ref_ev)):
+        if not np.array_equal(a, b):
+            raise AssertionError(f"emulator bench {width}x{height}: frame {i}: fast and reference events differ "
+                                 f"({len(a)} vs {len(b)} events)")
+    n_events = sum(len(e) for e in fast_ev)
+    return {"width": width, "height": height, "frames": len(frames), "video_fps": fps, "threads": 1,
+            "reference_fps": round(len(frames) / ref_s, 2), "fast_fps": round(len(frames) / fast_s, 2),
+            "ratio": round(ref_s / fast_s, 2), "events_per_frame": round(n_events / (len(frames) - 1), 1),
+            "reference_fps_cpu": round(len(frames) / ref_cpu, 2), "fast_fps_cpu": round(len(frames) / fast_cpu, 2),
+            "identical_events": True}
+
+
+def bench_emulator(quick=False):
+    """{"emulator": {...960x540 fields..., "sizes": [960x540, 320x180]}}; raises if the events differ."""
+    import torch
+
+    if not VIDEO.is_file():
+        raise PedsnnError(f"{VIDEO}: benchmark video not found (the shared data folder is missing)")
+    n = 10 if quick else 60
+    bgr, fps = read_frames(VIDEO, n)
+    old_torch, old_cv2 = torch.get_num_threads(), cv2.getNumThreads()
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    try:
+        sizes = [bench_size(bgr, fps, w, h) for w, h in SIZES]
+    finally:
+        torch.set_num_threads(old_torch)
+        cv2.setNumThreads(old_cv2)
+    result = dict(sizes[0])
+    result.update({"video": VIDEO.name, "timed": "generate_events only (decoding and resizing excluded)",
+                   "sizes": sizes})
+    return {"emulator": result}

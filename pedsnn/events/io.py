@@ -1,0 +1,161 @@
+"""Event files: HDF5 in v2e's layout (read by other tools), and NPZ.
+
+HDF5 (`write_h5` / `read_h5`):
+- `events`: N x 4 uint32 rows [t_us, x, y, p] with p in {0 (OFF), 1 (ON)}, gzip: v2e's layout.
+  t_us is the time rounded to the nearest microsecond (v2e truncates its float32 seconds x 1e6,
+  which loses up to several µs after a few seconds; this does not).
+- `events_t` (float64 seconds, written unless exact_t=False): the full-precision times. `read_h5`
+  uses it when present, so write -> read gives the emulator's timestamps bit for bit; tools that only
+  know v2e's layout ignore it.
+- `frame_idx` (optional, uint64): non-decreasing event offsets per frame (v2e stores, per source
+  frame, the number of events written up to and including it); stored as given.
+- file attributes: `attrs` (numbers and strings as they are, other values as JSON text).
+`read_h5` also reads v2e's own files (they have `events`, and `frame`, `frame_ts`, `frame_idx`).
+
+NPZ (`write_npz` / `read_npz`): arrays t (float64 s), x, y (uint16), p (int8, +1/-1), optional
+frame_idx. `read_npz` also accepts float32 t and p in {0, 1} (as in v2e_reference's files).
+"""
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import PedsnnError
+from .emulate import EVENT_DTYPE
+
+MAX_T_S = (2**32 - 1) / 1e6  # uint32 microseconds: v2e's layout ends at 71.6 minutes
+
+
+def _check_events(events, path):
+    names = getattr(getattr(events, "dtype", None), "names", None) or ()
+    if not {"t", "x", "y", "p"} <= set(names) or np.ndim(events) != 1:
+        raise PedsnnError(f"{path}: events to write must be a 1-D structured array with fields t, x, y, p "
+                          f"(pedsnn.events.EVENT_DTYPE), got {getattr(events, 'dtype', type(events))}")
+    t = np.asarray(events["t"], np.float64)
+    if len(t) and not (np.all(np.isfinite(t)) and t.min() >= 0 and t.max() <= MAX_T_S):
+        raise PedsnnError(f"{path}: event times must lie in 0..{MAX_T_S:.0f} s to fit v2e's uint32 microseconds")
+    p = np.asarray(events["p"])
+    if len(p) and not np.all((p == 1) | (p == -1)):
+        raise PedsnnError(f"{path}: event polarities must be +1 or -1")
+    return t
+
+
+def _as_events(t, x, y, p01_or_pm1, path):
+    p = np.asarray(p01_or_pm1).astype(np.int64)
+    if len(p) and not np.all((p == 0) | (p == 1) | (p == -1)):
+        raise PedsnnError(f"{path}: polarities must be 0/1 or -1/+1, found {np.unique(p)[:5].tolist()}")
+    if len(p) and (np.any(np.asarray(x) > 65535) or np.any(np.asarray(y) > 65535)
+                   or np.any(np.asarray(x) < 0) or np.any(np.asarray(y) < 0)):
+        raise PedsnnError(f"{path}: event coordinates must lie in 0..65535")
+    ev = np.empty(len(p), EVENT_DTYPE)
+    ev["t"], ev["x"], ev["y"] = t, x, y
+    ev["p"] = np.where(p > 0, 1, -1)
+    return ev
+
+
+def _rows(events, path):
+    """v2e's N x 4 uint32 rows [t_us, x, y, p01] and the float64 times."""
+    t = _check_events(events, path)
+    rows = np.empty((len(events), 4), np.uint32)
+    rows[:, 0] = np.rint(t * 1e6)
+    rows[:, 1] = events["x"]
+    rows[:, 2] = events["y"]
+    rows[:, 3] = np.asarray(events["p"]) > 0
+    return rows, t
+
+
+def write_h5(path, events, frame_idx=None, attrs=None, exact_t=True):
+    """Write events in v2e's HDF5 layout (atomically). See the module docstring for the datasets."""
+    path = Path(path)
+    rows, t = _rows(events, path)
+    chunk = (max(1, min(len(rows), 16384)), 4)
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("events", data=rows, maxshape=(None, 4), chunks=chunk, compression="gzip")
+        if exact_t:
+            f.create_dataset("events_t", data=t, maxshape=(None,), chunks=chunk[:1], compression="gzip")
+        if frame_idx is not None:
+            fi = np.asarray(frame_idx)
+            if fi.ndim != 1 or (len(fi) and (fi.min() < 0 or fi.max() > len(events) or np.any(np.diff(fi) < 0))):
+                raise PedsnnError(f"{path}: frame_idx must be a non-decreasing 1-D array of event counts "
+                                  f"in 0..{len(events)}")
+            f.create_dataset("frame_idx", data=fi.astype(np.uint64), compression="gzip")
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = value if isinstance(value, (str, int, float, bool, np.number)) else json.dumps(value)
+
+
+def append_h5(path, events, frame_idx=None):
+    """Append events to a file made by `write_h5` (for streams too long to hold in memory);
+    `frame_idx`, if given, is written once at the end."""
+    path = Path(path)
+    rows, t = _rows(events, path)
+    with h5py.File(path, "a") as f:
+        for name, data in (("events", rows), ("events_t", t)):
+            if name in f and len(data):
+                ds = f[name]
+                ds.resize(ds.shape[0] + len(data), axis=0)
+                ds[-len(data):] = data
+        if frame_idx is not None:
+            f.create_dataset("frame_idx", data=np.asarray(frame_idx, np.uint64), compression="gzip")
+
+
+def read_h5(path, with_frame_idx=False):
+    """Events from a pedsnn or v2e HDF5 file (EVENT_DTYPE); with_frame_idx: (events, frame_idx or None)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PedsnnError(f"{path}: no such event file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise PedsnnError(f"{path}: not a readable HDF5 file ({e})") from None
+    with f:
+        if "events" not in f or not isinstance(f["events"], h5py.Dataset):
+            raise PedsnnError(f"{path}: no 'events' dataset (expected v2e's layout: N x 4 [t_us, x, y, p])")
+        ds = f["events"]
+        if ds.ndim != 2 or ds.shape[1] != 4:
+            raise PedsnnError(f"{path}: 'events' has shape {ds.shape}, expected N x 4 [t_us, x, y, p]")
+        rows = ds[()]
+        t = rows[:, 0].astype(np.float64) / 1e6
+        if "events_t" in f and f["events_t"].shape == (len(rows),):
+            t = f["events_t"][()].astype(np.float64)
+        if len(rows) and np.any(rows[:, 3] > 1):
+            raise PedsnnError(f"{path}: 'events' polarity column must hold 0 or 1")
+        events = _as_events(t, rows[:, 1], rows[:, 2], rows[:, 3], path)
+        frame_idx = f["frame_idx"][()].astype(np.int64) if "frame_idx" in f else None
+    return (events, frame_idx) if with_frame_idx else events
+
+
+def write_npz(path, events, frame_idx=None):
+    """Write events as NPZ arrays t, x, y, p (+ frame_idx), compressed, atomically."""
+    path = Path(path)
+    t = _check_events(events, path)
+    arrays = {"t": t, "x": np.asarray(events["x"], np.uint16), "y": np.asarray(events["y"], np.uint16),
+              "p": np.asarray(events["p"], np.int8)}
+    if frame_idx is not None:
+        arrays["frame_idx"] = np.asarray(frame_idx, np.int64)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # a file object: savez would append ".npz"
+        np.savez_compressed(fh, **arrays)
+
+
+def read_npz(path, with_frame_idx=False):
+    """Events from an NPZ with arrays t, x, y, p (EVENT_DTYPE); with_frame_idx: (events, frame_idx or None)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PedsnnError(f"{path}: no such event file")
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            missing = {"t", "x", "y", "p"} - set(d.files)
+            if missing:
+                raise PedsnnError(f"{path}: missing arrays {sorted(missing)} (expected t, x, y, p)")
+            t, x, y, p = (d[k] for k in ("t", "x", "y", "p"))
+            frame_idx = d["frame_idx"].astype(np.int64) if "frame_idx" in d.files else None
+    except PedsnnError:
+        raise
+    except Exception as e:  # zipfile / pickle / format errors: a bad file, not a bug
+        raise PedsnnError(f"{path}: not a readable NPZ event file ({e})") from None
+    if not (t.ndim == x.ndim == y.ndim == p.ndim == 1 and len(t) == len(x) == len(y) == len(p)):
+        raise PedsnnError(f"{path}: arrays t, x, y, p must be 1-D of equal length")
+    events = _as_events(t.astype(np.float64), x, y, p, path)
+    return (events, frame_idx) if with_frame_idx else events

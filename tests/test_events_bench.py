@@ -1,0 +1,17 @@
+"""The emulator benchmark's JSON shape (on tiny sizes; the real run is `pedsnn bench emulator`)."""
+
+import pytest
+
+from pedsnn.events import bench
+
+
+@pytest.mark.skipif(not bench.VIDEO.is_file(), reason=f"benchmark video not found at {bench.VIDEO}")
+def test_bench_reports_both_implementations_side_by_side_with_identical_events(monkeypatch):
+    monkeypatch.setattr(bench, "SIZES", ((96, 54), (64, 36)))
+    out = bench.bench_emulator(quick=True)["emulator"]
+    for key in ("width", "height", "frames", "threads", "reference_fps", "fast_fps", "ratio", "events_per_frame"):
+        assert key in out
+    assert (out["width"], out["height"], out["frames"], out["threads"]) == (96, 54, 10, 1)
+    assert out["fast_fps"] > 0 and out["reference_fps"] > 0 and out["events_per_frame"] > 0
+    assert [(s["width"], s["height"]) for s in out["sizes"]] == [(96, 54), (64, 36)]
+    assert all(s["identical_events"] for s in out["sizes"])

@@ -1,0 +1,88 @@
+"""The fast emulator gives exactly the events of the plain torch reference written the way v2e is."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from pedsnn.events import EventEmulator, preprocess
+from pedsnn.events.reference import ReferenceEmulator
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+VIDEO = SHARED / "video" / "vtest.avi"
+REF_INPUT = SHARED / "v2e_reference" / "input_640x360"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def street():
+    if not VIDEO.is_file():
+        pytest.skip(f"real footage not found at {VIDEO}")
+    cap = cv2.VideoCapture(str(VIDEO))
+    frames = []
+    for _ in range(40):
+        ok, f = cap.read()
+        assert ok
+        frames.append(f)
+    return frames[::5]  # 8 frames, 0.5 s apart at 10 fps: plenty of motion
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    if not REF_INPUT.is_dir():
+        pytest.skip(f"v2e reference input not found at {REF_INPUT}")
+    return [cv2.imread(str(f)) for f in sorted(REF_INPUT.glob("*.png"))[:12]]
+
+
+def assert_same_events(frames, width, height, fps, **kw):
+    fast, ref = EventEmulator(width, height, **kw), ReferenceEmulator(width, height, **kw)
+    total = 0
+    for i, f in enumerate(frames):
+        a, b = fast.generate_events(f, i / fps), ref.generate_events(f, i / fps)
+        assert np.array_equal(a, b), f"frame {i}: {len(a)} fast vs {len(b)} reference events"
+        total += len(a)
+    assert total > 0
+    return total
+
+
+@pytest.mark.parametrize("kw", [
+    dict(),
+    dict(leak_rate_hz=0.5, sigma_thres=0.05),
+    dict(shot_noise_rate_hz=3.0),
+    dict(refractory_period_s=0.01),
+    dict(cutoff_hz=0.0),
+    dict(cutoff_hz=0.0, shot_noise_rate_hz=1.0, refractory_period_s=0.004),
+], ids=["defaults", "strong-leak", "shot-noise", "refractory", "no-lowpass", "all-noise-no-lowpass"])
+def test_fast_emulator_equals_reference_on_synthetic_street(synthetic, kw):
+    frames = [preprocess(f, 160, 90) for f in synthetic]
+    assert_same_events(frames, 160, 90, 30.0, seed=11, **kw)
+
+
+def test_fast_emulator_equals_reference_on_real_footage(street):
+    frames = [preprocess(f, 192, 108) for f in street]
+    assert_same_events(frames, 192, 108, 2.0, seed=4)
+
+
+def test_fast_emulator_equals_reference_on_non_integer_frames(street):
+    """Frames that are not whole numbers take the general (non look-up-table) path."""
+    rng = np.random.default_rng(0)
+    frames = [np.clip(preprocess(f, 96, 54) + rng.uniform(-0.5, 0.5, (54, 96)).astype(np.float32), 0, 255)
+              for f in street]
+    assert_same_events(frames, 96, 54, 2.0, seed=4, shot_noise_rate_hz=1.0)
+
+
+def test_fast_emulator_equals_reference_with_threshold_arrays(street):
+    rng = np.random.default_rng(1)
+    pos = rng.uniform(0.05, 0.3, (54, 96)).astype(np.float32)
+    neg = rng.uniform(0.05, 0.3, (54, 96)).astype(np.float32)
+    frames = [preprocess(f, 96, 54) for f in street]
+    assert_same_events(frames, 96, 54, 2.0, pos_thres=pos, neg_thres=neg, seed=2)
