@@ -109,3 +109,23 @@ def test_unknown_cross_value_is_refused(jaad_root, tmp_path):
     bad.write_text(text.replace('<attribute name="cross">crossing<', '<attribute name="cross">maybe<', 1))
     with pytest.raises(PedsnnError, match=r"video_0002.xml: pedestrian .* cross='maybe'"):
         jaad.read_video_annotation(bad)
+
+
+@pytest.mark.slow
+def test_paper_protocol_leaks_for_nearly_all_test_clips_on_the_real_jaad_video_structure(videos):
+    """SPEC §4: neighbouring clips share 5 of 9 frames, so a clip-level split of the real JAAD
+    videos puts a near-duplicate of ~99 % of test clips in training; sequence-grouped splits none."""
+    from types import SimpleNamespace
+
+    from pedsnn.config import Config
+    from pedsnn.data.clips import make_clips
+    from pedsnn.data.splits import leakage_audit, make_splits
+
+    seqs = [SimpleNamespace(id=v.vid, domain="jaad", n_frames=v.n_frames, labels=v.labels) for v in videos.values()]
+    table = make_clips(seqs)
+    audits = {}
+    for protocol in ("paper", "grouped"):
+        splits, _ = make_splits(table, seqs, Config(protocol=protocol))
+        audits[protocol] = leakage_audit(table, splits)[0]
+    assert audits["paper"]["test_clips_sharing_frames_with_train"] >= 0.97
+    assert audits["grouped"] == {k: 0.0 for k in audits["grouped"]}

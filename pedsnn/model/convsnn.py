@@ -1,0 +1,376 @@
+"""The paper's Conv-SNN (SPEC §5): three ConvLIF blocks, an FC-LIF layer and a linear readout.
+
+Per timestep t on a 1x64x64 frame:
+    ConvLIF-1 Conv(1->16, 3x3, pad 1, no bias) + BN2d + MaxPool 2 + LIF -> 16x32x32
+    ConvLIF-2 Conv(16->32)                     + BN2d + MaxPool 2 + LIF -> 32x16x16
+    ConvLIF-3 Conv(32->64)                     + BN2d + MaxPool 2 + LIF -> 64x8x8
+    flatten 4096 -> FC-LIF Linear(4096->256) + BN1d + LIF -> output Linear(256->2)
+Logits = mean over t of the output layer; 1,073,266 trainable parameters.
+
+Two implementations of one function (tests/test_model_equivalence.py checks them against each
+other in float64: outputs, gradients and BN running statistics):
+
+- `forward_reference`: the readable loop over t, calling each BN module once per timestep, so BN
+  normalises each timestep's batch with that timestep's statistics and updates its running
+  statistics T times per forward, in order t = 1..T. This is the definition.
+- the fast path (`forward` with `fast=True`, the default):
+  * training: layer by layer, each layer's T timesteps one after another on channels-last
+    tensors (small enough to stay cache- and allocator-friendly); conv, BN and 2x2 max pooling
+    of a timestep form one autograd node with a hand-written backward (`_BNPool`: BN is applied
+    after pooling, see `conv_bn_pool`); one LIF step is one autograd node (`lif_step_fused`);
+    the FC layer runs all timesteps in one matmul with per-timestep BN statistics.
+  * evaluation: BN uses running statistics, so every layer is stateless per frame up to its LIF:
+    BN is folded into the conv / linear weights and each layer runs on all B*T frames at once.
+    `StreamingPredictor` (stream.py) reuses exactly this code.
+"""
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .lif import lif_sequence, lif_step, lif_step_fused
+
+N_PARAMS = 1_073_266
+CHANNELS = (1, 16, 32, 64)
+LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
+CL = torch.channels_last
+
+
+class ConvSNN(nn.Module):
+    """Conv-SNN of the paper; `forward(x [B, T, 1, 64, 64] in 0..1) -> logits [B, 2]`.
+
+    Initialisation: conv weights Kaiming-uniform (nonlinearity "relu"), linear weights
+    Xavier-uniform, all biases 0, BN weight 1 / bias 0. The paper says "biases use Xavier uniform
+    initialisation", which is undefined for 1-D tensors (Xavier needs a fan-in and a fan-out, and
+    the convs have no bias at all), so biases start at zero.
+    """
+
+    def __init__(self, tau=2.0, v_th=0.5, v_leak=0.0, surrogate_scale=0.3, fast=True):
+        super().__init__()
+        self.tau, self.v_th, self.v_leak = float(tau), float(v_th), float(v_leak)
+        self.surrogate_scale = float(surrogate_scale)
+        self.fast = bool(fast)
+        c = CHANNELS
+        self.conv1 = nn.Conv2d(c[0], c[1], 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(c[1])
+        self.conv2 = nn.Conv2d(c[1], c[2], 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c[2])
+        self.conv3 = nn.Conv2d(c[2], c[3], 3, padding=1, bias=False)
+        self.bn3 = nn.BatchNorm2d(c[3])
+        self.fc1 = nn.Linear(c[3] * 8 * 8, 256)
+        self.bn_fc = nn.BatchNorm1d(256)
+        self.fc_out = nn.Linear(256, 2)
+        self.reset_parameters()
+
+    @classmethod
+    def from_config(cls, cfg):
+        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, fast)."""
+        return cls(tau=cfg.tau, v_th=cfg.v_th, v_leak=cfg.v_leak, surrogate_scale=cfg.surrogate_scale, fast=cfg.fast)
+
+    def reset_parameters(self):
+        for conv, _ in self.blocks():
+            nn.init.kaiming_uniform_(conv.weight, nonlinearity="relu")
+        for fc in (self.fc1, self.fc_out):
+            nn.init.xavier_uniform_(fc.weight)
+            nn.init.zeros_(fc.bias)
+        for bn in (self.bn1, self.bn2, self.bn3, self.bn_fc):
+            bn.reset_parameters()
+
+    def blocks(self):
+        return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
+
+    def lif_params(self):
+        return dict(tau=self.tau, v_th=self.v_th, v_leak=self.v_leak, surrogate_scale=self.surrogate_scale)
+
+    def forward(self, x):
+        """x [B, T, 1, 64, 64] (frames / 255) -> logits [B, 2] (mean over t of the output layer)."""
+        check_input(x)
+        return self.forward_fast(x) if self.fast else self.forward_reference(x)
+
+    # --- the definition -------------------------------------------------------------------------
+
+    def forward_reference(self, x, spikes=None):
+        """Readable per-timestep loop. `spikes`, if a dict, collects each layer's spikes per t."""
+        B, T = x.shape[:2]
+        v = [None] * 4  # membrane potentials, v = 0 at the start of every clip
+        out = 0
+        for t in range(T):
+            s = x[:, t]
+            for k, (conv, bn) in enumerate(self.blocks()):
+                s, v[k] = lif_step(v[k], F.max_pool2d(bn(conv(s)), 2), **self.lif_params())
+                _record(spikes, LAYERS[k], [s])
+            s, v[3] = lif_step(v[3], self.bn_fc(self.fc1(s.flatten(1))), **self.lif_params())
+            _record(spikes, LAYERS[3], [s])
+            out = out + self.fc_out(s)
+        return out / T
+
+    # --- the fast path --------------------------------------------------------------------------
+
+    def forward_fast(self, x, spikes=None, update_stats=True):
+        """Same function as forward_reference; the training path in train mode, else the eval path."""
+        if self.training:
+            return self._forward_train(x, spikes, update_stats)
+        return self.forward_eval(x, spikes=spikes)
+
+    def _forward_train(self, x, spikes=None, update_stats=True):
+        B, T = x.shape[:2]
+        lif = self.lif_params()
+        frames = [f.contiguous(memory_format=CL) for f in x.unbind(1)]  # T x [B, 1, 64, 64]
+        for k, (conv, bn) in enumerate(self.blocks()):
+            v, out = None, []
+            for t in range(T):
+                s, v = lif_step_fused(conv_bn_pool(frames[t], conv, bn, update_stats), v, **lif)
+                out.append(s)
+            _record(spikes, LAYERS[k], out)
+            frames = out
+        # FC layer: all timesteps in one matmul, BN statistics still per timestep
+        z = _f32(self.fc1(torch.stack(frames, 1).reshape(B * T, -1)), x)
+        z = bn_per_timestep(self.bn_fc, z, B, T, update_stats).view(B, T, -1)
+        v, out = None, []
+        for t in range(T):
+            s, v = lif_step_fused(z[:, t], v, **lif)
+            out.append(s)
+        _record(spikes, LAYERS[3], out)
+        return _f32(self.fc_out(torch.stack(out, 1)), x).mean(1)
+
+    # --- evaluation: BN folded, every layer on all frames at once -------------------------------
+
+    def eval_params(self):
+        """BN (running statistics) folded into the preceding conv / linear: {name: (weight, bias)}.
+
+        Differentiable (autograd flows back to the module's parameters). Exactly the same
+        function as conv -> BN in eval mode, up to float rounding."""
+        params = {}
+        for k, (conv, bn) in enumerate(self.blocks()):
+            a, b = _bn_affine(bn)
+            params[f"conv{k + 1}"] = ((conv.weight * a.view(-1, 1, 1, 1)).contiguous(memory_format=CL), b)
+        a, b = _bn_affine(self.bn_fc)
+        params["fc1"] = (self.fc1.weight * a.view(-1, 1), self.fc1.bias * a + b)
+        return params
+
+    def layer1_currents(self, frames, params=None):
+        """Input currents of the first LIF layer for independent frames [N, 1, 64, 64] (eval mode):
+        MaxPool2d(2)(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
+        params = params or self.eval_params()
+        with torch.autocast(frames.device.type, enabled=False):  # as _InputConv: the input stays exact
+            return _conv_pool(frames.contiguous(memory_format=CL), *params["conv1"])
+
+    def forward_eval(self, x, spikes=None, params=None):
+        """Eval-mode forward on all B*T frames at once (BN with running statistics)."""
+        check_input(x)
+        B, T = x.shape[:2]
+        params = params or self.eval_params()
+        frames = x.transpose(0, 1).reshape(T * B, *x.shape[2:])  # time-major: [t][b]
+        return self.forward_from_layer1(self.layer1_currents(frames, params).view(T, B, -1, 32, 32), spikes, params)
+
+    def forward_from_layer1(self, currents, spikes=None, params=None):
+        """Eval-mode forward from the first LIF layer's input currents [T, B, 16, 32, 32] -> logits [B, 2]."""
+        params = params or self.eval_params()
+        lif = self.lif_params()
+        T, B = currents.shape[:2]
+        cur = currents.reshape(T * B, *currents.shape[2:]).contiguous(memory_format=CL)
+        for k in range(3):
+            s = lif_sequence(cur.view(T, B, *cur.shape[1:]), **lif)
+            _record(spikes, LAYERS[k], s.unbind(0))
+            s = s.view(T * B, *s.shape[2:])
+            cur = _conv_pool(s, *params[f"conv{k + 2}"]) if k < 2 else _f32(F.linear(s.flatten(1), *params["fc1"]), s)
+        s = lif_sequence(cur.view(T, B, -1), **lif)
+        _record(spikes, LAYERS[3], s.unbind(0))
+        return _f32(self.fc_out(s), s).mean(0)
+
+    @torch.no_grad()
+    def spike_rates(self, x):
+        """Mean spike rate per LIF layer {lif1, lif2, lif3, lif_fc} on a batch (for reports).
+
+        Uses the model's current mode and never changes BN running statistics."""
+        check_input(x)
+        spikes = {}
+        self.forward_fast(x, spikes=spikes, update_stats=False)
+        return {k: float(torch.stack([s.float().mean() for s in v]).mean()) for k, v in spikes.items()}
+
+
+def check_input(x):
+    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != 1 or tuple(x.shape[3:]) != (64, 64):
+        shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
+        raise ValueError(f"ConvSNN expects x of shape [B, T, 1, 64, 64], got {shape}")
+
+
+def _record(spikes, name, ss):
+    if spikes is not None:
+        spikes.setdefault(name, []).extend(s.detach() for s in ss)
+
+
+# Frames per call in the eval path: bounded so each conv output stays a few MB (big fresh
+# allocations cost more in page faults than the conv itself on small machines).
+EVAL_CHUNK_BYTES = 8 << 20
+
+
+def _conv_pool(s, w, b):
+    """MaxPool2d(2)(conv(s, w) + b) over frames [N, C, H, W] in chunks of frames."""
+    per_frame = w.shape[0] * s.shape[2] * s.shape[3] * s.element_size()
+    n = max(1, EVAL_CHUNK_BYTES // per_frame)
+    if s.shape[0] <= n:
+        return F.max_pool2d(_channels_last(_f32(F.conv2d(s, w, b, padding=1), s)), 2)
+    return torch.cat([F.max_pool2d(_channels_last(_f32(F.conv2d(c, w, b, padding=1), s)), 2) for c in s.split(n)])
+
+
+def _f32(z, like):
+    """Back to the model's dtype after a conv / linear that bf16 autocast ran in bfloat16 (the opt-in
+    mixed precision: only the matmul-like ops use bf16; BN statistics and membrane potentials do not)."""
+    return z if z.dtype == like.dtype else z.to(like.dtype)
+
+
+def _channels_last(z):
+    # a 1-input-channel conv on a single frame may come back NCHW; pooling NCHW is ~10x slower
+    return z if z.is_contiguous(memory_format=CL) else z.contiguous(memory_format=CL)
+
+
+def _bn_affine(bn):
+    """Eval-mode BN as y = a x + b."""
+    a = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return a, bn.bias - bn.running_mean * a
+
+
+# --- BatchNorm with per-timestep statistics ---------------------------------------------------
+
+
+def _bn_call_args(bn, update_stats=True):
+    """What nn.BatchNorm.forward passes to F.batch_norm (including its num_batches_tracked update).
+
+    update_stats=False: in training mode use batch statistics but leave the running ones alone."""
+    factor = 0.0 if bn.momentum is None else bn.momentum
+    if bn.training and bn.track_running_stats and update_stats:
+        bn.num_batches_tracked.add_(1)
+        factor = 1.0 / float(bn.num_batches_tracked) if bn.momentum is None else bn.momentum
+    use_batch = bn.training or (bn.running_mean is None and bn.running_var is None)
+    keep = (not bn.training or bn.track_running_stats) and (update_stats or not bn.training)
+    rm, rv = (bn.running_mean, bn.running_var) if keep else (None, None)
+    return rm, rv, use_batch, factor
+
+
+def bn_per_timestep(bn, z, B, T, update_stats=True):
+    """`bn` applied to each timestep's batch separately, as T calls of `bn` would do.
+
+    z is [B*T, C] with rows in (b, t) order, so z.view(B, T*C) puts each (t, c) pair in its own BN
+    channel: one F.batch_norm call computes per-timestep statistics. The running statistics are
+    then updated once per timestep, in order, with nn.BatchNorm's rule (unbiased variance), and
+    num_batches_tracked grows by T.
+    """
+    if not (bn.training or not bn.track_running_stats):  # eval: running statistics, same for every t
+        return bn(z)
+    C = bn.num_features
+    track = bn.track_running_stats and update_stats
+    # momentum 1.0 makes batch_norm write the plain batch mean / unbiased variance per (t, c)
+    mean_t = torch.zeros(T * C, dtype=z.dtype, device=z.device) if track else None
+    var_t = torch.ones(T * C, dtype=z.dtype, device=z.device) if track else None
+    y = F.batch_norm(z.view(B, T * C), mean_t, var_t, bn.weight.repeat(T), bn.bias.repeat(T), True, 1.0, bn.eps)
+    if track:
+        with torch.no_grad():
+            for mean, var in zip(mean_t.view(T, C), var_t.view(T, C)):
+                _, _, _, m = _bn_call_args(bn)  # counts the batch, gives the momentum factor
+                _update_running(bn.running_mean, bn.running_var, mean, var, m)
+    return y.view(z.shape)
+
+
+def _update_running(running_mean, running_var, mean, var_unbiased, m):
+    # the expression of aten's batch_norm_cpu_update_stats, so float64 agrees bit for bit
+    running_mean.copy_(m * mean + (1 - m) * running_mean)
+    running_var.copy_(m * var_unbiased + (1 - m) * running_var)
+
+
+def conv_bn_pool(s, conv, bn, update_stats=True):
+    """MaxPool2d(2)(bn(conv(s))) for one timestep's batch: channels-last, BN+pool as one node.
+
+    Max pooling commutes with BN's per-channel affine map y = a z + b when a > 0, and becomes min
+    pooling when a < 0 (a = gamma / std). Flipping the sign of the conv's output channels whose
+    gamma is negative (exact in floating point) makes a >= 0 everywhere, so the affine map runs
+    after pooling on a quarter of the values, and the pooled z are what the backward needs.
+    Ties pick the first window position either way, as MaxPool2d on bn(z) does.
+    """
+    sign = torch.where(bn.weight.detach() < 0, -1.0, 1.0).to(conv.weight.dtype)
+    w = (conv.weight * sign.view(-1, 1, 1, 1)).contiguous(memory_format=CL)
+    z = _InputConv.apply(s, w) if s.shape[1] == 1 else _f32(F.conv2d(s, w, padding=1), s)
+    rm, rv, use_batch, factor = _bn_call_args(bn, update_stats)
+    return _BNPool.apply(z, bn.weight, bn.bias, sign, rm, rv, use_batch, factor, bn.eps)
+
+
+class _BNPool(torch.autograd.Function):
+    """y = MaxPool2d(2)(BN(z_true)) given the sign-flipped z = sign * z_true (see conv_bn_pool).
+
+    Backward uses that the pooled gradient reaches one input per window: BN's two gradient
+    reductions (sum gy and sum gy * xhat over the full-size map) only need the pooled positions,
+    and the full-size input gradient is an affine function of z plus the scattered pooled
+    gradient, so no zero-filled full-size gradient is pushed through BN's backward.
+
+    Exact (to rounding) unless |gamma| is so small that the reference's BN output rounds to the same
+    value across a window: its max-pool ties then pick the window's first position, not z's argmax.
+    """
+
+    @staticmethod
+    def forward(ctx, z, weight, bias, sign, running_mean, running_var, use_batch, factor, eps):
+        C = z.shape[1]
+        col = (1, C, 1, 1)
+        if use_batch:
+            # momentum 1 into fresh buffers: the batch mean and unbiased variance, as aten computes them
+            mean = torch.zeros(C, dtype=z.dtype, device=z.device)
+            var_unbiased = torch.ones(C, dtype=z.dtype, device=z.device)
+            _, var = torch.ops.aten.batch_norm_update_stats(z, mean, var_unbiased, 1.0)
+            invstd = 1 / torch.sqrt(var + eps)
+            if running_mean is not None:  # running stats are of the unflipped z: mean * sign
+                _update_running(running_mean, running_var, mean * sign, var_unbiased, factor)
+        else:
+            mean, invstd = running_mean * sign, torch.rsqrt(running_var + eps)
+        u, idx = F.max_pool2d(z, 2, return_indices=True)
+        alpha = weight * sign * invstd  # >= 0
+        y = torch.addcmul((bias - mean * alpha).view(col), u, alpha.view(col))
+        ctx.save_for_backward(z, u, idx, weight, sign, mean, invstd)
+        ctx.use_batch = use_batch
+        return y
+
+    @staticmethod
+    def backward(ctx, gy):
+        z, u, idx, weight, sign, mean, invstd = ctx.saved_tensors
+        C = z.shape[1]
+        col = (1, C, 1, 1)
+        xhat_u = torch.addcmul((-mean * invstd).view(col), u, invstd.view(col))  # flipped xhat at argmax
+        g_bias = gy.sum((0, 2, 3))
+        g_abs_weight = (gy * xhat_u).sum((0, 2, 3))
+        alpha = weight * sign * invstd
+        g_scat = gy * alpha.view(col)
+        if ctx.use_batch:
+            n = z.numel() // C
+            # dz = alpha (gy - mean(gy) - xhat mean(gy xhat)) = k1 z + k0 + scattered alpha gy
+            k1 = -alpha * (g_abs_weight / n) * invstd
+            k0 = -alpha * (g_bias / n) - k1 * mean
+            gz = torch.addcmul(k0.view(col), z, k1.view(col))
+            gz.flatten(2).scatter_add_(2, idx.flatten(2), g_scat.flatten(2))
+        else:
+            gz = torch.ops.aten.max_pool2d_with_indices_backward(g_scat, z, [2, 2], [2, 2], [0, 0], [1, 1], False, idx)
+        return gz, g_abs_weight * sign, g_bias, None, None, None, None, None, None
+
+
+class _InputConv(torch.autograd.Function):
+    """The first layer's 3x3 conv (1 input channel, padding 1, no bias), channels-last.
+
+    oneDNN's weight gradient for a single input channel is several times slower than its forward
+    pass; as unfold + batched matmul it is a fraction of it. The input (the clip) needs no grad.
+    """
+
+    @staticmethod
+    def forward(ctx, x, w):
+        ctx.save_for_backward(x, w)
+        with torch.autocast(x.device.type, enabled=False):  # the clip's 127/255 is not exact in bf16
+            return F.conv2d(x, w, padding=1)
+
+    @staticmethod
+    def backward(ctx, gz):
+        x, w = ctx.saved_tensors
+        g_x = g_w = None
+        if ctx.needs_input_grad[0]:
+            g_x = torch.nn.grad.conv2d_input(x.shape, w, gz, padding=1)
+        if ctx.needs_input_grad[1]:
+            N, C, H, W = gz.shape
+            patches = F.unfold(x, 3, padding=1)  # [N, 9, H*W]
+            g_hwc = gz.permute(0, 2, 3, 1).reshape(N, H * W, C)  # a view when gz is channels-last
+            g_w = torch.bmm(patches, g_hwc).sum(0).t().reshape(w.shape)
+        return g_x, g_w

@@ -1,0 +1,142 @@
+"""The fast path computes what the per-timestep reference loop computes (float64, <= 1e-10):
+outputs, parameter gradients and BN running statistics, in train and in eval mode."""
+
+import copy
+
+import pytest
+import torch
+
+from pedsnn.model.bench import float64_differences
+from pedsnn.model.convsnn import ConvSNN
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # a 2-core machine shared by several test runs: heavy torch tests use one thread
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+TOL = 1e-10
+
+
+def randomised_model(seed=0, **kw):
+    torch.manual_seed(seed)
+    m = ConvSNN(**kw).double()
+    with torch.no_grad():  # negative gammas exercise the sign flip of the BN+pool node
+        for bn in (m.bn1, m.bn2, m.bn3, m.bn_fc):
+            bn.weight.uniform_(-1.5, 1.5)
+            bn.bias.uniform_(-0.5, 0.5)
+            bn.running_mean.uniform_(-0.5, 0.5)
+            bn.running_var.uniform_(0.5, 1.5)
+    return m
+
+
+def clips(B, T, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(B, T, 1, 64, 64, generator=g, dtype=torch.float64)
+    x = torch.full_like(u, 127 / 255)  # DVS SOURCE levels
+    x[u < 0.1], x[u > 0.9] = 0.0, 1.0
+    return x
+
+
+def max_diff(xs, ys):
+    return max((a.double() - b.double()).abs().max().item() for a, b in zip(xs, ys))
+
+
+def run_both(fast, ref, x, train, passes=2):
+    """`passes` forward+backward passes in the given mode; returns the differences."""
+    fast.train(train)
+    ref.train(train)
+    out = {"logits": 0.0, "grads": 0.0, "buffers": 0.0}
+    g = torch.Generator().manual_seed(2)
+    for _ in range(passes):
+        fast.zero_grad(set_to_none=True)
+        ref.zero_grad(set_to_none=True)
+        a, b = fast.forward_fast(x), ref.forward_reference(x)
+        w = torch.randn(a.shape, generator=g, dtype=a.dtype)
+        (a * w).sum().backward()
+        (b * w).sum().backward()
+        out["logits"] = max(out["logits"], (a - b).abs().max().item())
+        grads = [p.grad for p in fast.parameters()], [p.grad for p in ref.parameters()]
+        out["grads"] = max(out["grads"], max_diff(*grads))
+        out["buffers"] = max(out["buffers"], max_diff(list(fast.buffers()), list(ref.buffers())))
+    return out
+
+
+@pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
+def test_fast_path_equals_reference_in_float64(train):
+    fast = randomised_model()
+    ref = copy.deepcopy(fast)
+    d = run_both(fast, ref, clips(3, 4), train)
+    assert d["logits"] <= TOL and d["grads"] <= TOL and d["buffers"] <= TOL, d
+    # the spikes really differ between clips (the check is not vacuous)
+    assert fast.spike_rates(clips(3, 4)).get("lif3", 0) > 0
+
+
+def test_running_statistics_are_updated_once_per_timestep():
+    fast = randomised_model()
+    ref = copy.deepcopy(fast)
+    run_both(fast, ref, clips(2, 5), train=True, passes=1)
+    for bn_f, bn_r in zip((fast.bn1, fast.bn_fc), (ref.bn1, ref.bn_fc)):
+        assert bn_f.num_batches_tracked.item() == bn_r.num_batches_tracked.item() == 5
+        assert (bn_f.running_var - bn_r.running_var).abs().max() <= TOL
+
+
+def test_other_neuron_parameters_and_cumulative_bn_momentum():
+    fast = randomised_model(seed=3, tau=3.0, v_th=0.3, v_leak=0.1)
+    for bn in (fast.bn1, fast.bn2, fast.bn3, fast.bn_fc):
+        bn.momentum = None  # nn.BatchNorm's cumulative moving average
+    ref = copy.deepcopy(fast)
+    d = run_both(fast, ref, clips(2, 3, seed=4), train=True)
+    assert max(d.values()) <= TOL, d
+
+
+def test_adamw_training_steps_stay_identical():
+    fast = randomised_model(seed=5)
+    ref = copy.deepcopy(fast)
+    x, y = clips(2, 3, seed=6), torch.tensor([0, 1])
+    for m, fwd in ((fast, fast.forward_fast), (ref, ref.forward_reference)):
+        m.train()
+        opt = torch.optim.AdamW(m.parameters(), lr=5e-3, weight_decay=1e-4)
+        for _ in range(2):
+            opt.zero_grad()
+            torch.nn.functional.cross_entropy(fwd(x), y).backward()
+            torch.nn.utils.clip_grad_norm_(m.parameters(), 1.0)
+            opt.step()
+    # AdamW divides by sqrt(v) + eps: on parameters whose gradient is ~0, a rounding-level gradient
+    # difference moves the weight by up to lr / eps = 5e5 times as much, so allow 1e-8 here
+    assert max_diff(list(fast.parameters()), list(ref.parameters())) <= 1e-8
+    assert max_diff(list(fast.buffers()), list(ref.buffers())) <= 1e-8
+
+
+def spike_mismatch(a, b):
+    flat = {k: (torch.cat([s.reshape(-1) for s in a[k]]), torch.cat([s.reshape(-1) for s in b[k]])) for k in a}
+    return {k: (x != y).float().mean().item() for k, (x, y) in flat.items()}
+
+
+@pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
+def test_float32_differences_are_the_reference_loops_own_rounding_noise(train):
+    # In float32 any change of rounding flips a few spikes (binary spikes make conv outputs take
+    # discrete values, so near-ties at the threshold are common) and flips cascade through the
+    # layers: the reference loop disagrees with itself run channels-last about as much.
+    torch.manual_seed(7)
+    fast = ConvSNN().train(train)
+    ref = copy.deepcopy(fast)
+    ref_cl = copy.deepcopy(fast).to(memory_format=torch.channels_last)
+    x = clips(8, 5).float()
+    s_fast, s_ref, s_cl = {}, {}, {}
+    with torch.no_grad():
+        fast.forward_fast(x, spikes=s_fast)
+        ref.forward_reference(x, spikes=s_ref)
+        ref_cl.forward_reference(x, spikes=s_cl)
+    ours, noise = spike_mismatch(s_fast, s_ref), spike_mismatch(s_cl, s_ref)
+    assert ours["lif1"] < 1e-3
+    assert all(ours[k] <= 2 * noise[k] + 2e-3 for k in ours), (ours, noise)
+
+
+def test_bench_float64_check_reports_rounding_level_differences():
+    d = float64_differences(batch=2, T=3)
+    assert set(d) == {"logits", "grads", "bn_running_stats"}
+    assert max(d.values()) <= TOL
