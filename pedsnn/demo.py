@@ -1,0 +1,233 @@
+"""`pedsnn demo`: the main job on the embedded dataset.
+
+    synth -> DIR/data/{jaad,carla_normal,carla_adverse}
+    train + evaluate, protocol grouped -> DIR/grouped/     } side by side, one process each
+    train + evaluate, protocol paper   -> DIR/paper/       } with one thread each (--jobs 2)
+    DIR/report.md: both side by side with the leakage audit, the paper's table, per-epoch
+    validation, spike rates and RGB-vs-DVS strips.
+
+Why two single-threaded processes: on a 2-core CPU they give the throughput of one 2-thread run
+after the other, and they degrade gracefully when the machine is shared, whereas several
+multi-threaded torch processes on two cores oversubscribe them and slow down many times over.
+
+Every stage is resumable: re-running skips finished stages (a `.stage.json` marker records the
+inputs of each), continues an interrupted training run from its last.pt, and redoes a stage (and
+the ones after it) whose inputs changed, e.g. another --size or --seed.
+
+The demo trains for fewer epochs (DEMO_SIZES) so that the whole job stays under 10 minutes on a
+2-core CPU; the report states the settings used.
+"""
+
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from . import config as config_mod
+from .atomic import atomic_path
+from .config import DOMAINS
+from .errors import PedsnnError
+
+PROTOCOLS = ("grouped", "paper")
+# Per demo size: the synth dataset and the training length, sized for the 10-minute budget on 2 CPU
+# cores (the rest of the config is the paper's). The default uses synth's `medium` dataset: with
+# fewer sequences per domain (synth `small`, 48) a grouped test split holds only ~6 sequences per
+# domain and the JAAD-domain result was little better than the majority baseline; 100 sequences
+# per domain and 1200 fresh training clips per epoch gave ~0.89 / 0.89 / 0.73 grouped accuracy
+# (baselines ~0.56). `tiny` is for tests.
+DEMO_SIZES = {
+    "tiny": dict(synth="tiny", epochs=2, max_train_clips=64, bootstrap=200),
+    "small": dict(synth="medium", epochs=6, max_train_clips=1200, bootstrap=1000),
+    "medium": dict(synth="medium", epochs=15, max_train_clips=None, bootstrap=1000),
+    "large": dict(synth="large", epochs=15, max_train_clips=None, bootstrap=1000),
+}
+# one thread and no loader workers per run: the two runs go in parallel, and reading a clip is a
+# slice of cached frames
+RUN_DEFAULTS = dict(threads=1, workers=0)
+
+
+def training_settings(size):
+    return {k: v for k, v in DEMO_SIZES[size].items() if k != "synth"}
+
+
+def demo_config(out_dir, size, overrides=None, protocol="grouped"):
+    out_dir = Path(out_dir).resolve()
+    data = out_dir / "data"
+    base = {d: str(data / d) for d in DOMAINS}
+    base.update(RUN_DEFAULTS, **training_settings(size), cache_dir=str(out_dir / ".cache"))
+    base.update(overrides or {})
+    base["protocol"] = protocol  # the demo always runs both
+    return config_mod.from_dict(base, source="demo config")
+
+
+def _stage_done(folder, inputs, name=".stage.json"):
+    marker = Path(folder) / name
+    return marker.is_file() and json.loads(marker.read_text()) == inputs
+
+
+def _mark(folder, inputs, name=".stage.json"):
+    with atomic_path(Path(folder) / name) as tmp:
+        Path(tmp).write_text(json.dumps(inputs, indent=1, sort_keys=True))
+
+
+def run_synth(out_dir, seed, size, log=print):
+    """Synthesise DIR/data unless it is there for these inputs; True if it ran, None if skipped."""
+    from .synth import synth
+
+    data = Path(out_dir) / "data"
+    size = DEMO_SIZES[size]["synth"]
+    inputs = {"stage": "synth", "seed": seed, "size": size}
+    if _stage_done(data, inputs):
+        log(f"[demo] synth: {data} is up to date, skipped")
+        return None
+    if data.exists():
+        log(f"[demo] synth: {data} is incomplete or from other inputs; rewriting it")
+        shutil.rmtree(data)
+    log(f"[demo] synth: writing the {size} dataset (seed {seed}) to {data}")
+    synth(data, seed=seed, size=size)
+    _mark(data, inputs)
+    return True
+
+
+def run_protocol(out_dir, cfg, data_changed=False, progress=True, log=print):
+    """Train + evaluate one protocol in out_dir/<protocol>, resuming or skipping as possible;
+    returns the run directory, or None when a finished run was found."""
+    from .train import train
+
+    run_dir = Path(out_dir) / cfg.protocol
+    inputs = {"stage": "train", "config": dataclasses.asdict(cfg)}
+    if run_dir.exists() and (data_changed or not _stage_done(run_dir, inputs, ".stage-started.json")):
+        log(f"[demo] {cfg.protocol}: previous run was for other data or settings; starting over")
+        shutil.rmtree(run_dir)
+    if _stage_done(run_dir, inputs) and (run_dir / "metrics.json").is_file():
+        log(f"[demo] {cfg.protocol}: finished run found in {run_dir}, skipped")
+        return None
+    log(f"[demo] {cfg.protocol}: training in {run_dir}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _mark(run_dir, inputs, ".stage-started.json")
+    train(cfg, run_dir, resume=True, progress=progress, log=log)
+    _mark(run_dir, inputs)
+    return run_dir
+
+
+def _child(out_dir, cfg_dict, data_changed):
+    """One protocol in a worker process; its log lines carry the protocol name."""
+    from .train import one_line_warnings
+
+    one_line_warnings()
+    cfg = config_mod.from_dict(cfg_dict)
+
+    def log(msg):
+        for line in str(msg).splitlines():
+            print(f"[{cfg.protocol}] {line}", flush=True)
+
+    t0 = time.time()
+    res = run_protocol(out_dir, cfg, data_changed, progress=False, log=log)
+    return (None if res is None else round(time.time() - t0, 1)), cfg.protocol
+
+
+def train_protocols(out_dir, cfgs, data_changed, jobs=2, progress=True, log=print):
+    """Run every protocol's training; in parallel processes when jobs > 1. Returns {protocol: seconds
+    or None (skipped)}."""
+    if jobs <= 1:
+        out = {}
+        for cfg in cfgs:
+            t0 = time.time()
+            res = run_protocol(out_dir, cfg, data_changed, progress=progress, log=log)
+            out[cfg.protocol] = None if res is None else round(time.time() - t0, 1)
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .data.datasets import load_sequences
+
+    load_sequences(cfgs[0], progress=progress)  # fill the frame cache once, before the runs read it
+    log(f"[demo] training {', '.join(c.protocol for c in cfgs)} in {min(jobs, len(cfgs))} parallel processes")
+    # spawn, not fork: a forked child of a process that has used OpenMP threads can hang
+    with ProcessPoolExecutor(min(jobs, len(cfgs)), mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_child, str(out_dir), dataclasses.asdict(c), data_changed) for c in cfgs]
+        return {p: s for s, p in (f.result() for f in futures)}
+
+
+def about_text(cfg, size, seed, jobs=2):
+    t = DEMO_SIZES[size]
+    return (f"`pedsnn demo --size {size}`: synthetic three-domain dataset `pedsnn synth --size {t['synth']} --seed {seed}` (in `data/`), Conv-SNN with "
+            f"the paper's architecture and optimiser. Demo settings (to fit 10 minutes on a 2-core CPU): at most "
+            f"{cfg.epochs} epochs (the paper: 15)"
+            + (f", {cfg.max_train_clips} training clips drawn afresh per epoch" if cfg.max_train_clips
+               else ", the full training split every epoch")
+            + f", {cfg.bootstrap} bootstrap resamples, "
+            + ("the two protocols trained side by side" if jobs > 1 else "the protocols trained one after the other")
+            + f" with {cfg.threads or 'default'} thread(s) each; "
+            f"everything else is the paper's configuration (batch {cfg.batch_size}, AdamW lr {cfg.lr}, class-weighted "
+            f"CE, grad clip {cfg.grad_clip}, ReduceLROnPlateau, early stopping, seed {cfg.seed}). "
+            f"`pedsnn demo --size medium` trains 15 full epochs, `--size large` on 3x more sequences.")
+
+
+def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=True, log=print):
+    """Run the whole demo; returns {"report": path, "grouped": metrics, "paper": metrics, "timings": ...}."""
+    if size not in DEMO_SIZES:
+        raise PedsnnError(f"--size: must be one of {', '.join(DEMO_SIZES)}, got {size!r}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    timings_file = out_dir / "timings.json"
+    timings = json.loads(timings_file.read_text()) if timings_file.is_file() else {}
+
+    def note_time(stage, seconds):
+        if seconds is not None:  # None: skipped; keep the time of the run that did the work
+            timings[stage] = seconds
+            with atomic_path(timings_file) as tmp:
+                Path(tmp).write_text(json.dumps(timings, indent=1))
+
+    t0 = time.time()
+    data_changed = run_synth(out_dir, seed, size, log=log) is not None
+    note_time("synth", round(time.time() - t0, 1) if data_changed else None)
+    cfgs = [demo_config(out_dir, size, overrides, p) for p in PROTOCOLS]
+    t0 = time.time()
+    per_run = train_protocols(out_dir, cfgs, data_changed, jobs=jobs, progress=progress, log=log)
+    if any(v is not None for v in per_run.values()):
+        note_time("train+evaluate (both protocols)", round(time.time() - t0, 1))
+    runs = {p: out_dir / p for p in PROTOCOLS}
+    from .report import write_demo_report
+
+    t0 = time.time()
+    data_roots = {d: out_dir / "data" / d for d in DOMAINS}
+    report = write_demo_report(out_dir, runs, data_roots, about=about_text(cfgs[0], size, seed, jobs), timings=timings)
+    metrics = {p: json.loads((d / "metrics.json").read_text()) for p, d in runs.items()}
+    log(f"[demo] wrote {report} ({time.time() - t0:.0f} s)")
+    return {"report": report, **metrics, "timings": timings}
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="demo", help="output folder (default: ./demo)")
+    p.add_argument("--size", default="small", choices=list(DEMO_SIZES),
+                   help="dataset and training length: small (default, under 10 minutes on 2 CPU cores: synth medium, "
+                        "6 epochs of 1200 clips), medium (synth medium, 15 full epochs), large (synth large, 15 full "
+                        "epochs), tiny (a smoke test)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic dataset (training keeps the config's seed, 42)")
+    p.add_argument("--jobs", type=int, default=2, help="protocols trained in parallel, one thread each (default 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    # training-config overrides as in `pedsnn train`, except those the demo sets itself (data roots,
+    # protocol) and `seed`, which here is the dataset's
+    g = p.add_argument_group("config overrides (defaults: the paper's config with the demo's settings)")
+    for name in config_mod.field_types():
+        if name not in (*DOMAINS, "protocol", "seed"):
+            g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+
+
+def main(args):
+    from .train import one_line_warnings
+
+    one_line_warnings()
+    t0 = time.time()
+    res = demo(args.out, args.size, args.seed, config_mod.overrides_from_args(args), jobs=args.jobs,
+               progress=not args.no_progress and sys.stderr.isatty())
+    for p in PROTOCOLS:
+        cells = []
+        for name, m in res[p]["splits"].items():
+            cells.append(f"{name} " + ("absent" if m["absent"] else
+                                       f"acc {m['accuracy']:.3f} (majority {m['majority_baseline']:.3f})"))
+        print(f"{p:>8}: " + ", ".join(cells))
+    print(f"demo finished in {time.time() - t0:.0f} s; report: {res['report']}")
