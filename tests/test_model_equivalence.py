@@ -6,6 +6,7 @@ import copy
 import pytest
 import torch
 
+from pedsnn.model import fused
 from pedsnn.model.bench import float64_differences
 from pedsnn.model.convsnn import ConvSNN
 
@@ -17,6 +18,15 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture(autouse=True, params=["cpp", "torch"])
+def backend(request, monkeypatch):
+    """Every test runs with the C++ kernels (when they compile here) and with the pure-PyTorch path."""
+    if request.param == "cpp" and fused.extension() is None:
+        pytest.skip("C++ kernels unavailable here (no compiler or ninja); the torch backend is tested")
+    monkeypatch.setattr(fused, "ENABLED", request.param == "cpp")
+    return request.param
 
 TOL = 1e-10
 
@@ -66,11 +76,13 @@ def run_both(fast, ref, x, train, passes=2):
 
 
 @pytest.mark.parametrize("train", [True, False], ids=["train", "eval"])
-def test_fast_path_equals_reference_in_float64(train):
+def test_fast_path_equals_reference_in_float64(train, backend):
     fast = randomised_model()
     ref = copy.deepcopy(fast)
     d = run_both(fast, ref, clips(3, 4), train)
     assert d["logits"] <= TOL and d["grads"] <= TOL and d["buffers"] <= TOL, d
+    if train:  # the backend under test really ran (the fast path's spikes on the train-mode forward)
+        assert fused.usable(clips(1, 1)) == (backend == "cpp")
     # the spikes really differ between clips (the check is not vacuous)
     assert fast.spike_rates(clips(3, 4)).get("lif3", 0) > 0
 

@@ -19,6 +19,8 @@ other in float64: outputs, gradients and BN running statistics):
     of a timestep form one autograd node with a hand-written backward (`_BNPool`: BN is applied
     after pooling, see `conv_bn_pool`); one LIF step is one autograd node (`lif_step_fused`);
     the FC layer runs all timesteps in one matmul with per-timestep BN statistics.
+    On CPU, when the C++ kernels of fused.py compile, a whole layer over all T (convs, BN,
+    pooling, LIF) is one autograd node instead (`_forward_train_fused`); same maths, same tests.
   * evaluation: BN uses running statistics, so every layer is stateless per frame up to its LIF:
     BN is folded into the conv / linear weights and each layer runs on all B*T frames at once.
     `StreamingPredictor` (stream.py) reuses exactly this code.
@@ -28,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from . import fused
 from .lif import lif_sequence, lif_step, lif_step_fused
 
 N_PARAMS = 1_073_266
@@ -113,6 +116,10 @@ class ConvSNN(nn.Module):
         return self.forward_eval(x, spikes=spikes)
 
     def _forward_train(self, x, spikes=None, update_stats=True):
+        # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it)
+        bns = (self.bn1, self.bn2, self.bn3, self.bn_fc)
+        if fused.usable(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
+            return self._forward_train_fused(x, spikes, update_stats)
         B, T = x.shape[:2]
         lif = self.lif_params()
         frames = [f.contiguous(memory_format=CL) for f in x.unbind(1)]  # T x [B, 1, 64, 64]
@@ -132,6 +139,41 @@ class ConvSNN(nn.Module):
             out.append(s)
         _record(spikes, LAYERS[3], out)
         return _f32(self.fc_out(torch.stack(out, 1)), x).mean(1)
+
+    def _forward_train_fused(self, x, spikes=None, update_stats=True):
+        """The training path with the C++ kernels (fused.py): each layer (conv, BN, pooling, LIF over
+        all T) is one autograd node. Tensors are time-major [t][b]."""
+        B, T = x.shape[:2]
+        # the clip as channels-last frames: with one input channel the conv only picks its fast
+        # channels-last kernel (forward and weight gradient) from these strides
+        frames = torch.empty((T * B, 1, 64, 64), dtype=x.dtype, memory_format=CL)
+        frames.copy_(x.transpose(0, 1).reshape(T * B, 1, 64, 64))
+        ss = frames.split(B)
+        for k, (conv, bn) in enumerate(self.blocks()):
+            ss = self._lif_layer(ss, conv.weight, bn, 2, update_stats)
+            _record(spikes, LAYERS[k], ss)
+        # FC over all timesteps in one matmul; its weight's columns put in the (h, w, c) order of the
+        # channels-last spikes, which is cheaper than reordering the spikes
+        s = torch.cat(ss)
+        w = self.fc1.weight.view(-1, *s.shape[1:]).permute(0, 2, 3, 1).reshape(self.fc1.out_features, -1)
+        z = F.linear(s.permute(0, 2, 3, 1).reshape(T * B, -1), w, self.fc1.bias)
+        ss = self._lif_layer(z.split(B), None, self.bn_fc, 1, update_stats)
+        _record(spikes, LAYERS[3], ss)
+        return self.fc_out(torch.cat(ss)).view(T, B, -1).mean(0)
+
+    def _lif_layer(self, xs, weight, bn, K, update_stats):
+        """fused.LIFLayer on per-timestep inputs, plus BN's running-statistics update, once per
+        timestep in order. Returns the T spike tensors."""
+        lif = self.lif_params()
+        stats, *ss = fused.LIFLayer.apply(weight, bn.weight, bn.bias, K, bn.eps, lif["tau"], lif["v_th"],
+                                          lif["v_leak"], lif["surrogate_scale"], *xs)
+        if bn.track_running_stats and update_stats:
+            n = xs[0].numel() // xs[0].shape[1]  # values per channel in one timestep's batch
+            with torch.no_grad():
+                for mean, var in stats:
+                    _, _, _, m = _bn_call_args(bn)  # counts the batch, gives the momentum factor
+                    _update_running(bn.running_mean, bn.running_var, mean, var * (n / (n - 1)), m)
+        return ss
 
     # --- evaluation: BN folded, every layer on all frames at once -------------------------------
 

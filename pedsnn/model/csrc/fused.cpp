@@ -1,0 +1,342 @@
+// Fused memory-bound work of one Conv-SNN layer in the fast training path (pedsnn/model/fused.py).
+//
+// Per timestep t the layer computes  s_t = LIF_t(pool_K(BN_t(z_t)))  where z_t is the conv output,
+// BN_t uses timestep t's batch statistics, pool_K is K x K max pooling (K = 2; K = 1 for the FC
+// layer) and LIF carries the membrane potential v from t-1. Done with separate torch ops this is
+// ~10 passes over full-size tensors per timestep; here the forward reads z_t once (pool_stats, on
+// batch chunks right after their conv, while z is in cache) and the backward reads it once and
+// writes dL/dz_t once (bn_pool_backward); everything else touches pooled-size data only.
+//
+// Max pooling commutes with BN's per-channel map y = a z + b (a = gamma * invstd): it is max
+// pooling of z where gamma >= 0 and min pooling where gamma < 0 (max of sign * z, exact), so the
+// pooled z (u) is normalised after pooling. Ties keep the first window position, as MaxPool2d does.
+// The position is not stored: the backward reads z anyway and finds it again the same way.
+//
+// Layouts (channels-last): z_t [B][H][W][C]; pooled tensors [B][H/K][W/K][C], and [T][...] over t.
+// Reductions go through per-batch-row partial sums in double, added in a fixed order, so results
+// do not depend on the number of threads. Inner loops run over channels with restrict pointers
+// so that the compiler vectorises them.
+//
+// Only light ATen headers and TORCH_LIBRARY (no pybind11 / torch/extension.h): compiles in seconds.
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#define R __restrict__
+
+namespace {
+
+constexpr double PI = 3.14159265358979323846;
+
+int64_t grain(int64_t work_per_row) {  // batch rows per task: tasks of >= ~64k elements
+  return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, work_per_row));
+}
+
+template <typename T>
+std::vector<T> signs(const at::Tensor& gamma) {  // +1 / -1: pool max(sign * z)
+  std::vector<T> s(gamma.numel());
+  const T* g = gamma.data_ptr<T>();
+  for (size_t c = 0; c < s.size(); ++c) s[c] = g[c] < 0 ? T(-1) : T(1);
+  return s;
+}
+
+// --- inner loops on raw pointers (one pooled row, or one pixel), so that they vectorise ---------
+
+// Pooled row: u = picked window value, and shifted sums of z, z^2 per channel. z0, z1: image rows.
+template <typename T, int K>
+void pool_stats_row(const T* R z0, const T* R z1, T* R u, double* R sum, double* R sq, const T* R sg,
+                    const double* R sh, int64_t Wo, int64_t C) {
+  for (int64_t px = 0; px < Wo; ++px, z0 += K * C, z1 += K * C, u += C) {
+    if constexpr (K == 1) {
+      for (int64_t c = 0; c < C; ++c) {
+        double d = double(z0[c]) - sh[c];
+        u[c] = z0[c];
+        sum[c] += d;
+        sq[c] += d * d;
+      }
+    } else {
+      for (int64_t c = 0; c < C; ++c) {
+        T a = z0[c], b = z0[C + c], d = z1[c], e = z1[C + c];
+        u[c] = sg[c] * std::max(std::max(sg[c] * a, sg[c] * b), std::max(sg[c] * d, sg[c] * e));
+        double da = double(a) - sh[c], db = double(b) - sh[c], dd = double(d) - sh[c], de = double(e) - sh[c];
+        sum[c] += (da + db) + (dd + de);
+        sq[c] += (da * da + db * db) + (dd * dd + de * de);
+      }
+    }
+  }
+}
+
+// BN affine + one LIF step over n pixels of C channels.
+template <typename T>
+void bn_lif_pixels(const T* R u, T* R v, T* R h, T* R s, const T* R a, const T* R off, int64_t n, int64_t C,
+                   bool first, T tau, T vth, T vl) {
+  for (int64_t i = 0; i < n; ++i, u += C, v += C, h += C, s += C)
+    for (int64_t c = 0; c < C; ++c) {
+      T y = a[c] * u[c] + off[c];
+      T vv = first ? T(0) : v[c];
+      T hh = vv + (-(vv - vl) + y) / tau;  // lif.lif_step's charge equation
+      h[c] = hh;
+      s[c] = hh >= vth ? T(1) : T(0);
+      v[c] = hh >= vth ? vl : hh;
+    }
+}
+
+// One LIF backward step for C channels of one pixel: gv (dL/dv after this step) in, dL/dv before out.
+template <typename T>
+void lif_backward_pixel(const T* R h, const T* R u, const T* R gs, const T* R mean, T* R gv, T* R gy,
+                        double* R red1, double* R red2, int64_t C, T tau, T vth, T vl, T scale) {
+  const T pi2 = T(PI * PI);
+  for (int64_t c = 0; c < C; ++c) {
+    T hh = h[c], x = hh - vth;
+    T sg = scale / (T(1) + pi2 * x * x);  // surrogate dH/dx
+    T keep = hh >= vth ? T(0) : T(1);    // 1 - s
+    // h -> s (surrogate) and h -> v = h (1 - s) + v_leak s, the spike in the reset not detached
+    T gh = sg * (gs[c] + gv[c] * (vl - hh)) + gv[c] * keep;
+    T gi = gh / tau;  // h = v + (v_leak - v + y) / tau
+    gv[c] = gh - gi;
+    gy[c] = gi;
+    red1[c] += double(gi);
+    red2[c] += double(gi * (u[c] - mean[c]));
+  }
+}
+
+// Pooled row of the BN + pooling backward (formula at bn_pool_backward_impl).
+template <typename T, int K>
+void bn_pool_backward_row(const T* R z0, const T* R z1, const T* R gy, T* R g0, T* R g1, const T* R sg,
+                          const T* R mean, const T* R gm, const T* R k, const T* R sc, int64_t Wo, int64_t C) {
+  for (int64_t px = 0; px < Wo; ++px, z0 += K * C, z1 += K * C, g0 += K * C, g1 += K * C, gy += C) {
+    if constexpr (K == 1) {
+      for (int64_t c = 0; c < C; ++c) g0[c] = (gy[c] - gm[c] - (z0[c] - mean[c]) * k[c]) * sc[c];
+    } else {
+      for (int64_t c = 0; c < C; ++c) {
+        T a = z0[c], b = z0[C + c], d = z1[c], e = z1[C + c];
+        T xa = sg[c] * a, xb = sg[c] * b, xd = sg[c] * d, xe = sg[c] * e;
+        T m = std::max(std::max(xa, xb), std::max(xd, xe));
+        // gy goes to the first window position holding the max (written as selects: vectorises)
+        T g = gy[c], base = -gm[c], zero = 0;
+        T ga = xa == m ? g : zero, rest = xa == m ? zero : g;
+        T gb = xb == m ? rest : zero;
+        rest = xb == m ? zero : rest;
+        T gd = xd == m ? rest : zero, ge = xd == m ? zero : rest;
+        g0[c] = (ga + base - (a - mean[c]) * k[c]) * sc[c];
+        g0[C + c] = (gb + base - (b - mean[c]) * k[c]) * sc[c];
+        g1[c] = (gd + base - (d - mean[c]) * k[c]) * sc[c];
+        g1[C + c] = (ge + base - (e - mean[c]) * k[c]) * sc[c];
+      }
+    }
+  }
+}
+
+// --- per-layer steps ----------------------------------------------------------------------------
+
+// Forward, pass 1 on a chunk of a timestep's batch: u = the pooled z; adds the chunk's shifted sums
+// of z and z^2 per channel to sums [2][C] (shift: a value of each channel, as the caller chose for
+// the whole timestep; it avoids cancellation in sum z^2 - (sum z)^2 / n). The caller runs it right
+// after the chunk's conv, while z is in cache.
+template <typename T, int K>
+void pool_stats_impl(const at::Tensor& z, const at::Tensor& gamma, const double* shift, const at::Tensor& u,
+                     double* sums) {
+  const int64_t B = z.size(0), C = z.size(1), H = z.size(2), W = z.size(3), Ho = H / K, Wo = W / K;
+  const T* zp = z.data_ptr<T>();
+  T* up = u.data_ptr<T>();
+  const std::vector<T> sgn = signs<T>(gamma);
+  std::vector<double> part(B * 2 * C, 0.0);  // per batch row, added in order below
+  at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b)
+      for (int64_t py = 0; py < Ho; ++py) {
+        const T* z0 = zp + (b * H + py * K) * W * C;
+        pool_stats_row<T, K>(z0, z0 + (K - 1) * W * C, up + (b * Ho + py) * Wo * C, &part[b * 2 * C],
+                             &part[b * 2 * C + C], sgn.data(), shift, Wo, C);
+      }
+  });
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t i = 0; i < 2 * C; ++i) sums[i] += part[b * 2 * C + i];
+}
+
+// BN as y = a z + off from stats [2][C] (mean, biased variance), as aten's
+// batch_norm_cpu_transform_input: a = invstd * gamma, off = beta - mean * a.
+template <typename T>
+void bn_affine(const T* st, const T* g, const T* be, double eps, int64_t C, T* a, T* off) {
+  for (int64_t c = 0; c < C; ++c) {
+    T invstd = T(1) / std::sqrt(st[C + c] + T(eps));
+    a[c] = invstd * g[c];
+    off[c] = be[c] - st[c] * a[c];
+  }
+}
+
+// Forward, pass 2 on a whole timestep: batch statistics from the sums of n values per channel, then
+// BN + LIF. Writes stats [2][C] (mean, biased variance), s (spikes) and v (membrane after reset).
+template <typename T>
+void bn_lif_impl(const at::Tensor& u, const double* sums, const double* shift, double n, const at::Tensor& gamma,
+                 const at::Tensor& beta, double eps, const at::Tensor& v, const at::Tensor& s,
+                 const at::Tensor& stats, bool first, double tau, double v_th, double v_leak) {
+  const int64_t C = gamma.numel(), npix = u.numel() / C;
+  T* st = stats.data_ptr<T>();
+  for (int64_t c = 0; c < C; ++c) {
+    double dm = sums[c] / n;
+    st[c] = T(shift[c] + dm);
+    st[C + c] = T(std::max(0.0, sums[C + c] / n - dm * dm));
+  }
+  std::vector<T> a(C), off(C);
+  bn_affine(st, gamma.data_ptr<T>(), beta.data_ptr<T>(), eps, C, a.data(), off.data());
+  const T* up = u.data_ptr<T>();
+  T *vp = v.data_ptr<T>(), *sp = s.data_ptr<T>();
+  const int64_t rows = 64;  // pixels per task unit
+  at::parallel_for(0, (npix + rows - 1) / rows, grain(rows * C), [&](int64_t i0, int64_t i1) {
+    std::vector<T> h(rows * C);  // not kept: the backward recomputes it
+    for (int64_t p = i0 * rows; p < std::min(npix, i1 * rows); p += rows)
+      bn_lif_pixels<T>(up + p * C, vp + p * C, h.data(), sp + p * C, a.data(), off.data(), std::min(rows, npix - p),
+                       C, first, T(tau), T(v_th), T(v_leak));
+  });
+}
+
+// Backward of the LIF over all T (reverse time) -> gy = dL/dy at the pooled positions, and per
+// (t, c) the two BN reductions sum gy and sum gy (u - mean) (u: the pooled z). The pre-spike
+// membrane h is recomputed from u by the forward's own code (bn_lif_pixels, same statistics), so
+// it is bit for bit the forward's; that costs less than writing and reading it back.
+template <typename T>
+void lif_backward_impl(const std::vector<at::Tensor>& us, const std::vector<at::Tensor>& gs, const at::Tensor& stats,
+                       const at::Tensor& gamma, const at::Tensor& beta, double eps, double tau, double v_th,
+                       double v_leak, double scale, const at::Tensor& gy, const at::Tensor& red) {
+  const int64_t Tn = gy.size(0), B = gy.size(1), C = stats.size(2);
+  const int64_t P = gy.numel() / (Tn * B), npix = P / C;  // per (t, b): pixels * channels
+  std::vector<double> part(B * Tn * 2 * C, 0.0);          // [B][T][2][C]
+  const T* st = stats.data_ptr<T>();
+  std::vector<T> a(Tn * C), off(Tn * C);
+  for (int64_t t = 0; t < Tn; ++t)
+    bn_affine(st + t * 2 * C, gamma.data_ptr<T>(), beta.data_ptr<T>(), eps, C, &a[t * C], &off[t * C]);
+  std::vector<const T*> upp, gsp;  // per timestep [B][P]
+  for (int64_t t = 0; t < Tn; ++t) upp.push_back(us[t].data_ptr<T>()), gsp.push_back(gs[t].data_ptr<T>());
+  T* gyp = gy.data_ptr<T>();
+  at::parallel_for(0, B, grain(Tn * P), [&](int64_t b0, int64_t b1) {
+    // blocks of pixels, all T per block: the T arrays are read in runs of a few KB, and the block's
+    // h for all T stays in cache between the forward recomputation and the reverse sweep
+    const int64_t block = std::max<int64_t>(1, 1024 / C);
+    std::vector<T> gv(block * C), v(block * C), s(block * C), h(Tn * block * C);
+    for (int64_t b = b0; b < b1; ++b)
+      for (int64_t p0 = 0; p0 < npix; p0 += block) {
+        const int64_t np = std::min(npix, p0 + block) - p0, o = b * P + p0 * C;
+        for (int64_t t = 0; t < Tn; ++t)
+          bn_lif_pixels<T>(upp[t] + o, v.data(), &h[t * block * C], s.data(), &a[t * C], &off[t * C], np, C, t == 0,
+                           T(tau), T(v_th), T(v_leak));
+        std::fill(gv.begin(), gv.end(), T(0));  // nothing flows in from after the last step
+        for (int64_t t = Tn - 1; t >= 0; --t) {
+          double* red1 = &part[((b * Tn + t) * 2) * C];
+          for (int64_t i = 0; i < np; ++i)
+            lif_backward_pixel<T>(&h[(t * block + i) * C], upp[t] + o + i * C, gsp[t] + o + i * C, st + t * 2 * C,
+                                  &gv[i * C], gyp + t * B * P + o + i * C, red1, red1 + C, C, T(tau), T(v_th),
+                                  T(v_leak), T(scale));
+        }
+      }
+  });
+  T* r = red.data_ptr<T>();  // [T][2][C]
+  for (int64_t i = 0; i < Tn * 2 * C; ++i) {
+    double acc = 0;
+    for (int64_t b = 0; b < B; ++b) acc += part[b * Tn * 2 * C + i];
+    r[i] = T(acc);
+  }
+}
+
+// Backward of BN + pooling, one timestep (or a chunk of its batch), in aten's batch_norm_backward
+// form (so rounding is alike): dL/dz = (gy_full - sum gy / n - (z - mean) k) invstd gamma,
+// k = sum gy (u - mean) invstd^2 / n, gy_full = gy at the window's picked position, 0 elsewhere.
+template <typename T, int K>
+void bn_pool_backward_impl(const at::Tensor& z, const at::Tensor& gy, const at::Tensor& gamma, const at::Tensor& stats,
+                           const at::Tensor& red, double eps, double count, const at::Tensor& gz) {
+  const int64_t B = z.size(0), C = z.size(1), H = z.size(2), W = z.size(3), Ho = H / K, Wo = W / K;
+  const T *g = gamma.data_ptr<T>(), *st = stats.data_ptr<T>(), *r = red.data_ptr<T>();
+  const T n = T(count);  // values per channel in the whole timestep (z may be a chunk of its batch)
+  const std::vector<T> sgn = signs<T>(gamma);
+  std::vector<T> gmean(C), k(C), scale(C);
+  for (int64_t c = 0; c < C; ++c) {
+    T invstd = T(1) / std::sqrt(st[C + c] + T(eps));
+    gmean[c] = r[c] / n;
+    k[c] = r[C + c] * invstd * invstd / n;
+    scale[c] = invstd * g[c];
+  }
+  const T *zp = z.data_ptr<T>(), *gyp = gy.data_ptr<T>();
+  T* gzp = gz.data_ptr<T>();
+  at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b)
+      for (int64_t py = 0; py < Ho; ++py) {
+        const int64_t o0 = (b * H + py * K) * W * C, o1 = o0 + (K - 1) * W * C;
+        bn_pool_backward_row<T, K>(zp + o0, zp + o1, gyp + (b * Ho + py) * Wo * C, gzp + o0, gzp + o1, sgn.data(),
+                                   st, gmean.data(), k.data(), scale.data(), Wo, C);
+      }
+  });
+}
+
+// z arguments are [B, C, H, W] channels-last, or [B, C] for K = 1 (viewed as [B, C, 1, 1]).
+at::Tensor as_bhwc(const at::Tensor& z) {
+  TORCH_CHECK(z.dim() == 2 ? z.is_contiguous() : z.is_contiguous(at::MemoryFormat::ChannelsLast),
+              "pedsnn_fused: z must be channels-last");
+  return z.dim() == 2 ? z.view({z.size(0), z.size(1), 1, 1}) : z;
+}
+
+// Adds to sums [2, C] (double); fills u (the chunk's pooled z, contiguous) in place.
+void pool_stats(at::Tensor z, at::Tensor gamma, at::Tensor shift, int64_t K, at::Tensor u, at::Tensor sums) {
+  z = as_bhwc(z);
+  TORCH_CHECK(shift.scalar_type() == at::kDouble && sums.scalar_type() == at::kDouble && sums.is_contiguous());
+  AT_DISPATCH_FLOATING_TYPES(z.scalar_type(), "pool_stats", [&] {
+    if (K == 2) pool_stats_impl<scalar_t, 2>(z, gamma, shift.data_ptr<double>(), u, sums.data_ptr<double>());
+    else pool_stats_impl<scalar_t, 1>(z, gamma, shift.data_ptr<double>(), u, sums.data_ptr<double>());
+  });
+}
+
+// -> stats [2, C] (mean, biased variance); fills v, s (pooled size, contiguous) in place.
+at::Tensor bn_lif(at::Tensor u, at::Tensor sums, at::Tensor shift, double n, at::Tensor gamma, at::Tensor beta,
+                  double eps, at::Tensor v, at::Tensor s, bool first, double tau, double v_th, double v_leak) {
+  auto stats = at::empty({2, gamma.numel()}, u.options());
+  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "bn_lif", [&] {
+    bn_lif_impl<scalar_t>(u, sums.data_ptr<double>(), shift.data_ptr<double>(), n, gamma, beta, eps, v, s, stats,
+                          first, tau, v_th, v_leak);
+  });
+  return stats;
+}
+
+// us, gs: T tensors [B, P] in memory; stats [T, 2, C] -> (gy [T, B, P], red [T, 2, C])
+std::vector<at::Tensor> lif_backward(std::vector<at::Tensor> us, std::vector<at::Tensor> gs, at::Tensor stats,
+                                     at::Tensor gamma, at::Tensor beta, double eps, double tau, double v_th,
+                                     double v_leak, double scale) {
+  const int64_t T = stats.size(0), B = gs.at(0).size(0);
+  TORCH_CHECK(stats.is_contiguous() && int64_t(us.size()) == T && int64_t(gs.size()) == T);
+  for (const auto* list : {&us, &gs})
+    for (const auto& g : *list)
+      TORCH_CHECK(g.numel() == us[0].numel() && g.scalar_type() == stats.scalar_type() &&
+                  (g.is_contiguous() || g.is_contiguous(at::MemoryFormat::ChannelsLast)), "pedsnn_fused: bad layout");
+  auto gy = at::empty({T, B, us[0].numel() / B}, stats.options());
+  auto red = at::empty({T, 2, stats.size(2)}, stats.options());
+  AT_DISPATCH_FLOATING_TYPES(stats.scalar_type(), "lif_backward", [&] {
+    lif_backward_impl<scalar_t>(us, gs, stats, gamma, beta, eps, tau, v_th, v_leak, scale, gy, red);
+  });
+  return {gy, red};
+}
+
+// -> dL/dz_t, shaped and laid out like z_t
+at::Tensor bn_pool_backward(at::Tensor z, at::Tensor gy, at::Tensor gamma, at::Tensor stats, at::Tensor red,
+                            double eps, int64_t K, double n) {
+  auto shape = z.sizes().vec();
+  z = as_bhwc(z);
+  auto gz = at::empty(z.sizes(), z.options().memory_format(at::MemoryFormat::ChannelsLast));
+  AT_DISPATCH_FLOATING_TYPES(z.scalar_type(), "bn_pool_backward", [&] {
+    if (K == 2) bn_pool_backward_impl<scalar_t, 2>(z, gy, gamma, stats, red, eps, n, gz);
+    else bn_pool_backward_impl<scalar_t, 1>(z, gy, gamma, stats, red, eps, n, gz);
+  });
+  return gz.view(shape);
+}
+
+}  // namespace
+
+TORCH_LIBRARY(pedsnn_fused, m) {
+  m.def("pool_stats", &pool_stats);
+  m.def("bn_lif", &bn_lif);
+  m.def("lif_backward", &lif_backward);
+  m.def("bn_pool_backward", &bn_pool_backward);
+}
