@@ -1,0 +1,198 @@
+"""`pedsnn synth OUT`: the embedded three-domain demo dataset, in the DVS-PedX layout.
+
+Street scenes are rendered in RGB (`scene.py`), given a domain's look (`domains.py`: dash-cam
+`jaad`, clear `carla_normal`, rain/fog/night `carla_adverse`) and converted to events by the
+same code path as `pedsnn convert` (`pedsnn.convert.convert_sequence`, the v2e-equivalent
+emulator). Each domain root `OUT/<domain>/` holds sequence folders `seq_NNN/` with
+
+- `{N}-{Y}.png`: DVS frames (0/127/255) of interval (t_{N-1}, t_N], Y the crossing label of
+  source frame N (the `jaad` domain's empty frames are filtered out, leaving gaps in N);
+- `events.h5`, `manifest.json` (from convert), `rgb/rgb_NNNNNN.jpg` (the rendered frames);
+- `scene.json`: what was drawn (behaviour, commitment frame, look, the labelled pedestrian's
+  box per frame) and measured event statistics.
+
+Half the sequences of every domain show a crossing (even indices). The same seed writes the
+same frames, labels and events.
+"""
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..atomic import atomic_path
+from ..config import DOMAINS
+from ..errors import PedsnnError
+from . import domains, scene
+
+# sequences per domain, frames per sequence (min, max); rendered and emulated at OUT_SIZE
+SIZES = {
+    "tiny": dict(n_seq=4, frames=(60, 64)),
+    "small": dict(n_seq=48, frames=(64, 84)),
+    "medium": dict(n_seq=100, frames=(64, 120)),
+    "large": dict(n_seq=300, frames=(64, 150)),
+}
+OUT_SIZE = 128
+FPS = scene.FPS
+
+
+def add_arguments(p):
+    p.add_argument("out", help="output folder (gets jaad/, carla_normal/, carla_adverse/, synth.json)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same dataset (default 0)")
+    p.add_argument("--size", default="small", choices=list(SIZES),
+                   help="small: 48 sequences of 64-84 frames per domain (the demo's); medium: 100; large: 300")
+    p.add_argument("--workers", type=int, default=2, help="worker processes, one thread each (default 2)")
+
+
+def main(args):
+    t0 = time.time()
+    roots = synth(args.out, seed=args.seed, size=args.size, workers=args.workers)
+    summary = json.loads((Path(args.out) / "synth.json").read_text())
+    for d, root in roots.items():
+        s = summary["domains"][d]
+        print(f"{d}: {root}  {s['sequences']} sequences ({s['crossing_sequences']} crossing), "
+              f"{s['dvs_frames']} frames ({s['crossing_frames']} crossing, {s['empty_removed']} empty removed), "
+              f"{s['events_per_frame']:.0f} events/frame")
+    print(f"done in {time.time() - t0:.1f} s")
+
+
+def sequence_rng(seed, domain, index):
+    return np.random.default_rng([int(seed), DOMAINS.index(domain), int(index)])
+
+
+def make_sequence(seed, domain, index, n_frames_range, size=OUT_SIZE):
+    """The scene and look of one sequence (deterministic in seed, domain, index)."""
+    rng = sequence_rng(seed, domain, index)
+    crossing = index % 2 == 0  # balanced, interleaved so that every split gets both classes
+    n = int(rng.integers(n_frames_range[0], n_frames_range[1] + 1))
+    jaad = domain == "jaad"
+    # conditions cycle over pairs of sequences (one crossing, one not), so that every size has all
+    # of them in both classes: the car stands still in a third of JAAD pairs and a fifth of CARLA
+    # pairs; adverse pairs go through domains.ADVERSE_KINDS
+    pair = index // 2
+    stopped = pair % 3 == 0 if jaad else pair % 5 == 0
+    # (in bad weather and at night people are dressed darker and duller: a weaker signal)
+    contrast = (0.4, 0.9) if domain == "carla_adverse" else (0.5, 1.0)
+    sc = scene.sample_scene(rng, crossing, n, size, size, contrast=contrast, stopped=stopped, shake=2.5 if jaad else 1.0)
+    kind = domains.ADVERSE_KINDS[pair % len(domains.ADVERSE_KINDS)] if domain == "carla_adverse" else None
+    look = domains.sample_look(rng, domain, kind)
+    return sc, look, int(rng.integers(2**31))
+
+
+def event_stats(seq_dir, boxes):
+    """Fraction of pixels with events inside the labelled pedestrian's box and outside it."""
+    inside, outside = [], []
+    for f in seq_dir.glob("*.png"):
+        n = int(f.name.split("-")[0])
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        active = np.abs(img.astype(np.int16) - 127) > 1
+        u0, v0, u1, v1 = boxes[n]
+        mask = np.zeros_like(active)
+        mask[max(0, int(v0)):max(0, int(np.ceil(v1))), max(0, int(u0)):max(0, int(np.ceil(u1)))] = True
+        if mask.any():
+            inside.append(active[mask].mean())
+        if (~mask).any():
+            outside.append(active[~mask].mean())
+    return float(np.mean(inside)) if inside else 0.0, float(np.mean(outside)) if outside else 0.0
+
+
+def convert_scene(sc, look, out_dir, emu_seed, name="scene"):
+    """Render scene `sc` with `look`, convert it through `pedsnn.convert.convert_sequence` into
+    `out_dir` (with the look's emulator parameters and empty-frame filter, RGB kept) and write
+    `scene.json`; returns that metadata."""
+    from ..convert import convert_sequence
+
+    out_dir = Path(out_dir)
+    frames = (scene.render_frame(sc, t, look) for t in range(sc.n_frames))
+    # the rendered scene is the input: name it (not a temporary folder) in the manifest and events.h5
+    man = convert_sequence(frames, FPS, out_dir, labels=sc.labels, size=(sc.camera.width, sc.camera.height),
+                           emulator_params=look.emulator, seed=emu_seed, empty_filter=look.empty_filter,
+                           keep_rgb=True, input_info={"path": name})
+    boxes = [scene.person_box(sc, t) for t in range(sc.n_frames)]
+    ped, background = event_stats(out_dir, boxes)
+    counts = man["counts"]
+    meta = {
+        "crossing": bool(sc.crossing), "behaviour": sc.behaviour,
+        "commit_frame": int(sc.commit) if sc.crossing else None, "look": look.name, "mirror": sc.mirror,
+        "car_stopped": bool(sc.z_ego[-1] == sc.z_ego[0]),
+        "source_frames": sc.n_frames, "dvs_frames": counts["dvs_frames"], "empty_removed": counts["empty_removed"],
+        "crossing_frames": counts["crossing_frames"], "events": counts["events"],
+        "events_per_frame": counts["events"] / max(1, sc.n_frames - 1),
+        "pedestrian_event_density": ped, "background_event_density": background,
+        "emulator": look.emulator, "empty_filter": look.empty_filter,
+        "labels": "".join(str(int(y)) for y in sc.labels),
+        "pedestrian_box": [[round(float(x), 2) for x in b] for b in boxes],
+    }
+    (out_dir / "scene.json").write_text(json.dumps(meta, indent=1))
+    return meta
+
+
+def _one(job):
+    """One sequence of the dataset (runs in a worker process)."""
+    cv2.setNumThreads(1)
+    seed, domain, index, frames_range, out_dir = job
+    sc, look, emu_seed = make_sequence(seed, domain, index, frames_range)
+    name = f"pedsnn synth --seed {seed}: {domain}/{Path(out_dir).name}"
+    return {"domain": domain, "index": index, **convert_scene(sc, look, out_dir, emu_seed, name)}
+
+
+def _summarise(metas):
+    def tot(k):
+        return int(sum(m[k] for m in metas))
+
+    return {
+        "sequences": len(metas), "crossing_sequences": sum(m["crossing"] for m in metas),
+        "source_frames": tot("source_frames"), "dvs_frames": tot("dvs_frames"), "crossing_frames": tot("crossing_frames"),
+        "empty_removed": tot("empty_removed"), "events": tot("events"),
+        "events_per_frame": float(np.mean([m["events_per_frame"] for m in metas])),
+        "pedestrian_event_density": float(np.mean([m["pedestrian_event_density"] for m in metas])),
+        "background_event_density": float(np.mean([m["background_event_density"] for m in metas])),
+        "looks": {k: sum(m["look"] == k for m in metas) for k in sorted({m["look"] for m in metas})},
+    }
+
+
+def synth(out_dir, seed=0, size="small", workers=2):
+    """Write the three-domain dataset under `out_dir`; returns {domain: root path}.
+
+    The domain roots are built in a work folder and moved into place when all are complete."""
+    if size not in SIZES:
+        raise PedsnnError(f"unknown size {size!r} (choose one of {', '.join(SIZES)})")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise PedsnnError(f"--seed must be a non-negative integer, got {seed!r}")
+    if workers < 1:
+        raise PedsnnError(f"--workers must be >= 1, got {workers}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise PedsnnError(f"{out_dir}: exists and is not a folder")
+    cfg = SIZES[size]
+    roots = {d: out_dir / d for d in DOMAINS}
+    with atomic_path(out_dir / ".synth-work") as work:
+        jobs = []
+        for d in DOMAINS:
+            (work / d).mkdir(parents=True)
+            jobs += [(int(seed), d, i, cfg["frames"], str(work / d / f"seq_{i:03d}")) for i in range(cfg["n_seq"])]
+        # longest first keeps both workers busy to the end
+        jobs.sort(key=lambda j: -sequence_rng(j[0], j[1], j[2]).integers(j[3][0], j[3][1] + 1))
+        if workers > 1:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+                metas = pool.map(_one, jobs, chunksize=1)
+        else:
+            metas = [_one(j) for j in jobs]
+        summary = {
+            "seed": int(seed), "size": size, "fps": FPS, "frame_size": [OUT_SIZE, OUT_SIZE],
+            "domains": {d: _summarise([m for m in metas if m["domain"] == d]) for d in DOMAINS},
+        }
+        for d in DOMAINS:
+            with atomic_path(roots[d]) as tmp:
+                (work / d).rename(tmp)
+        with atomic_path(out_dir / "synth.json") as tmp:
+            tmp.write_text(json.dumps(summary, indent=1))
+    return roots
+
+
+def _init_worker():
+    cv2.setNumThreads(1)
