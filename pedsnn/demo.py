@@ -35,11 +35,11 @@ PROTOCOLS = ("grouped", "paper")
 # cores (the rest of the config is the paper's). The default uses synth's `medium` dataset: with
 # fewer sequences per domain (synth `small`, 48) a grouped test split holds only ~6 sequences per
 # domain and the JAAD-domain result was little better than the majority baseline; 100 sequences
-# per domain and 1200 fresh training clips per epoch gave ~0.89 / 0.89 / 0.73 grouped accuracy
+# per domain and 10 epochs of 1500 fresh training clips gave 0.81 / 0.85 / 0.76 grouped accuracy
 # (baselines ~0.56). `tiny` is for tests.
 DEMO_SIZES = {
     "tiny": dict(synth="tiny", epochs=2, max_train_clips=64, bootstrap=200),
-    "small": dict(synth="medium", epochs=6, max_train_clips=1200, bootstrap=1000),
+    "small": dict(synth="medium", epochs=10, max_train_clips=1500, bootstrap=1000),
     "medium": dict(synth="medium", epochs=15, max_train_clips=None, bootstrap=1000),
     "large": dict(synth="large", epochs=15, max_train_clips=None, bootstrap=1000),
 }
@@ -204,7 +204,7 @@ def add_arguments(p):
     p.add_argument("--out", default="demo", help="output folder (default: ./demo)")
     p.add_argument("--size", default="small", choices=list(DEMO_SIZES),
                    help="dataset and training length: small (default, under 10 minutes on 2 CPU cores: synth medium, "
-                        "6 epochs of 1200 clips), medium (synth medium, 15 full epochs), large (synth large, 15 full "
+                        "10 epochs of 1500 clips), medium (synth medium, 15 full epochs), large (synth large, 15 full "
                         "epochs), tiny (a smoke test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic dataset (training keeps the config's seed, 42)")
     p.add_argument("--jobs", type=int, default=2, help="protocols trained in parallel, one thread each (default 2)")

@@ -166,12 +166,12 @@ def sample_look(rng, domain, kind=None):
         look.rain_angle = float(rng.uniform(-0.35, 0.35))
         look.gain = float(rng.uniform(0.55, 0.75))
         look.fog, look.fog_color = float(rng.uniform(0.02, 0.05)), (150.0, 150.0, 150.0)
-        emu["shot_noise_rate_hz"] = 0.05
+        emu["shot_noise_rate_hz"] = float(rng.uniform(0.5, 1.5))
     if "fog" in kind:
-        look.fog = float(rng.uniform(0.05, 0.11))
+        look.fog = float(rng.uniform(0.08, 0.15))
         look.fog_color = tuple(float(v) for v in rng.uniform(170, 205) * np.ones(3))
         look.gain = float(rng.uniform(0.8, 1.0))
-        emu["shot_noise_rate_hz"] = 0.02
+        emu["shot_noise_rate_hz"] = float(rng.uniform(0.3, 1.0))
     if "night" in kind:
         look.night = True
         look.ambient = float(rng.uniform(0.12, 0.20))
@@ -181,6 +181,6 @@ def sample_look(rng, domain, kind=None):
         look.black = float(rng.uniform(20, 35))
         look.fog *= 0.5 if "rain" in kind else 0.7
         look.fog_color = (60.0, 60.0, 60.0)
-        emu["shot_noise_rate_hz"] = float(rng.uniform(0.1, 0.3))
+        emu["shot_noise_rate_hz"] = float(rng.uniform(1.0, 3.0))
     look.emulator = emu
     return look
