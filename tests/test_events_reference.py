@@ -15,12 +15,7 @@ VIDEO = SHARED / "video" / "vtest.avi"
 REF_INPUT = SHARED / "v2e_reference" / "input_640x360"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

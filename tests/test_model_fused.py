@@ -10,12 +10,7 @@ from pedsnn.model import fused
 from pedsnn.model.convsnn import ConvSNN
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_build_failure_warns_once_and_training_uses_the_torch_path(monkeypatch, tmp_path):

@@ -7,13 +7,7 @@ from pedsnn.model.convsnn import ConvSNN
 from pedsnn.model.stream import StreamingPredictor
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # a 2-core machine shared by several test runs: heavy torch tests use one thread
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def trained_looking_model(seed=0, dtype=torch.float32):
