@@ -4,18 +4,16 @@
 import json
 import shutil
 import tarfile
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from helpers import SHARED, run_convert
 
-from pedsnn.cli import main as cli
 from pedsnn.convert import JAAD_FPS
 from pedsnn.data import jaad
 from pedsnn.data.dvspedx import discover
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 TARBALL = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 # short real videos: 60 frames no crossing; 90 frames crossing at the end; 90 crossing at the start
 VIDS = ("video_0207", "video_0283", "video_0309")
@@ -63,16 +61,10 @@ def fake_root(tmp_path, annotations, kind="clips", vids=VIDS):
     return root
 
 
-def run(capsys, *argv):
-    rc = cli(["convert", *map(str, argv), "--no-progress"])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
 def test_jaad_clips_become_labelled_dvs_pedx_sequences(tmp_path, capsys, annotations):
     root = fake_root(tmp_path, annotations)
     out = tmp_path / "out"
-    rc, stdout, err = run(capsys, root, out)
+    rc, stdout, err = run_convert(capsys, root, out)
     assert rc == 0, err
     assert "converted 3 sequence(s)" in stdout and "1 annotated video(s) have no clip" in stdout
     found = {s.name: s for s in discover(out, "jaad")}
@@ -94,7 +86,7 @@ def test_jaad_clips_become_labelled_dvs_pedx_sequences(tmp_path, capsys, annotat
 
 def test_jaad_images_folders_use_29_97_fps(tmp_path, capsys, annotations):
     root = fake_root(tmp_path, annotations, kind="images", vids=VIDS[:1])
-    rc, _, err = run(capsys, root, tmp_path / "out", "--size", "16x9", "--max-frames", "20")
+    rc, _, err = run_convert(capsys, root, tmp_path / "out", "--size", "16x9", "--max-frames", "20")
     assert rc == 0, err
     [s] = discover(tmp_path / "out", "jaad")
     assert s.name == "video_0207" and s.numbers.tolist() == list(range(1, 20)) and s.labels.sum() == 0
@@ -105,7 +97,7 @@ def test_jaad_images_folders_use_29_97_fps(tmp_path, capsys, annotations):
 def test_clip_without_annotation_is_refused(tmp_path, capsys, annotations):
     root = fake_root(tmp_path, annotations, vids=VIDS[:1])
     write_mp4(root / "JAAD_clips" / "video_0999.mp4", 5)
-    rc, _, err = run(capsys, root, tmp_path / "out")
+    rc, _, err = run_convert(capsys, root, tmp_path / "out")
     assert rc == 1 and "video_0999.mp4: no annotation" in err and "do not match" in err
     assert not (tmp_path / "out").exists()
 
@@ -113,7 +105,7 @@ def test_clip_without_annotation_is_refused(tmp_path, capsys, annotations):
 def test_frame_count_mismatch_is_refused_before_anything_is_written(tmp_path, capsys, annotations):
     root = fake_root(tmp_path, annotations, vids=VIDS[:2])
     write_mp4(root / "JAAD_clips" / "video_0283.mp4", 89)
-    rc, _, err = run(capsys, root, tmp_path / "out")
+    rc, _, err = run_convert(capsys, root, tmp_path / "out")
     assert rc == 1 and "video_0283.mp4: 89 frames, but" in err and "annotates 90" in err
     assert not (tmp_path / "out").exists()
 
@@ -122,8 +114,8 @@ def test_jaad_root_without_annotations_or_with_labels_csv(tmp_path, capsys, anno
     root = fake_root(tmp_path, annotations, vids=VIDS[:1])
     csv = tmp_path / "l.csv"
     csv.write_text("0,1\n")
-    rc, _, err = run(capsys, root, tmp_path / "out", "--labels", csv)
+    rc, _, err = run_convert(capsys, root, tmp_path / "out", "--labels", csv)
     assert rc == 1 and "takes its labels from annotations" in err
     shutil.rmtree(root / "annotations")
-    rc, _, err = run(capsys, root, tmp_path / "out")
+    rc, _, err = run_convert(capsys, root, tmp_path / "out")
     assert rc == 1 and "JAAD root without annotations/" in err

@@ -2,13 +2,12 @@
 frames the data layer loads, the manifest, labels, the empty filter, and bad input."""
 
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from helpers import SHARED, need, run_convert
 
-from pedsnn.cli import main as cli
 from pedsnn.convert import convert_sequence, read_labels_csv
 from pedsnn.data.cache import load
 from pedsnn.data.dvspedx import discover
@@ -16,15 +15,8 @@ from pedsnn.errors import PedsnnError
 from pedsnn.events.io import read_h5
 from pedsnn.events.render import to_source_frames
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 VTEST = SHARED / "video" / "vtest.avi"
 GIF = SHARED / "jaad_gifs" / "crossing_truth_vid_231.gif"
-
-
-def need(path):
-    if not path.exists():
-        pytest.skip(f"shared test data not found: {path}")
-    return path
 
 
 def moving_frames(n=8, size=(48, 32), still=()):
@@ -46,15 +38,9 @@ def write_folder(folder, frames):
     return folder
 
 
-def run(capsys, *argv):
-    rc = cli(["convert", *map(str, argv), "--no-progress"])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
 def test_vtest_avi_gives_events_and_frames_the_data_layer_loads(tmp_path, capsys):
     out = tmp_path / "out"
-    rc, stdout, err = run(capsys, need(VTEST), out, "--max-frames", 40, "--size", "96x72")
+    rc, stdout, err = run_convert(capsys, need(VTEST), out, "--max-frames", 40, "--size", "96x72")
     assert rc == 0, err
     seq = out / "vtest"
     m = json.loads((seq / "manifest.json").read_text())
@@ -82,7 +68,7 @@ def test_jaad_gif_with_labels_csv_gives_labelled_frames(tmp_path, capsys):
     csv = tmp_path / "labels.csv"
     csv.write_text("frame,label\n" + "".join(f"{i},{int(i >= 20)}\n" for i in range(32)))
     out = tmp_path / "out"
-    rc, _, err = run(capsys, need(GIF), out, "--labels", csv)
+    rc, _, err = run_convert(capsys, need(GIF), out, "--labels", csv)
     assert rc == 0, err
     [src] = discover(out, "jaad")
     assert src.numbers.tolist() == list(range(1, 32))
@@ -97,7 +83,7 @@ def test_labels_csv_that_misses_a_frame_is_refused(tmp_path, capsys):
     video_dir = write_folder(tmp_path / "clip", moving_frames(6))
     csv = tmp_path / "labels.csv"
     csv.write_text("0,0\n1,0\n2,1\n4,1\n5,1\n")
-    rc, _, err = run(capsys, video_dir, tmp_path / "out", "--fps", 10, "--labels", csv)
+    rc, _, err = run_convert(capsys, video_dir, tmp_path / "out", "--fps", 10, "--labels", csv)
     assert rc == 1 and "no label for frame 3" in err and "Traceback" not in err
     assert not (tmp_path / "out" / "clip").exists()
     for text, msg in (("0,0\n1,2\n", "label 0 or 1"), ("0,1\n0,0\n", "frame 0 labelled twice"), ("frame,label\n", "no 'frame,label' rows")):
@@ -108,10 +94,10 @@ def test_labels_csv_that_misses_a_frame_is_refused(tmp_path, capsys):
 
 def test_frame_folder_needs_fps_and_rejects_zero_or_negative(tmp_path, capsys):
     folder = write_folder(tmp_path / "clip", moving_frames(4))
-    rc, _, err = run(capsys, folder, tmp_path / "out")
+    rc, _, err = run_convert(capsys, folder, tmp_path / "out")
     assert rc == 1 and "pass --fps" in err
     for fps in ("0", "-10"):
-        rc, _, err = run(capsys, folder, tmp_path / "out", "--fps", fps)
+        rc, _, err = run_convert(capsys, folder, tmp_path / "out", "--fps", fps)
         assert rc == 1 and "fps must be positive" in err
     with pytest.raises(PedsnnError, match="fps must be positive"):
         convert_sequence(moving_frames(3), 0, tmp_path / "api")
@@ -122,10 +108,10 @@ def test_corrupt_frame_stops_without_writing_or_is_skipped_leaving_a_gap(tmp_pat
     folder = write_folder(tmp_path / "clip", moving_frames(8))
     (folder / "00004.png").write_bytes(b"not a png")
     out = tmp_path / "out"
-    rc, _, err = run(capsys, folder, out, "--fps", 10)
+    rc, _, err = run_convert(capsys, folder, out, "--fps", 10)
     assert rc == 1 and "00004.png: frame 4 cannot be read" in err and "--on-corrupt skip" in err
     assert not out.exists() or not any(out.iterdir())  # no half sequence, no temporary left
-    rc, _, err = run(capsys, folder, out, "--fps", 10, "--on-corrupt", "skip")
+    rc, _, err = run_convert(capsys, folder, out, "--fps", 10, "--on-corrupt", "skip")
     assert rc == 0, err
     [src] = discover(out, "jaad")
     assert src.numbers.tolist() == [1, 2, 3, 5, 6, 7]  # interval (t3, t5] is frame 5
@@ -138,17 +124,17 @@ def test_bad_size_and_max_frames_options(tmp_path, capsys):
     for opts, msg in ((["--size", "0x10"], "--size: expected WxH"), (["--size", "big"], "--size: expected WxH"),
                       (["--max-frames", "1"], "max_frames must be at least 2"),
                       (["--cutoff-hz", "-1"], "cutoff_hz must be a finite number >= 0")):
-        rc, _, err = run(capsys, folder, tmp_path / "out", "--fps", 10, *opts)
+        rc, _, err = run_convert(capsys, folder, tmp_path / "out", "--fps", 10, *opts)
         assert rc == 1 and msg in err, err
     assert not (tmp_path / "out").exists()
 
 
 def test_missing_and_unreadable_video(tmp_path, capsys):
-    rc, _, err = run(capsys, tmp_path / "none.mp4", tmp_path / "out")
+    rc, _, err = run_convert(capsys, tmp_path / "none.mp4", tmp_path / "out")
     assert rc == 1 and "none.mp4: no such video file" in err
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"\0" * 1000)
-    rc, _, err = run(capsys, junk, tmp_path / "out")
+    rc, _, err = run_convert(capsys, junk, tmp_path / "out")
     assert rc == 1 and "junk.mp4: cannot read this video" in err
 
 

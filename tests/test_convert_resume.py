@@ -11,12 +11,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers import SHARED, run_convert
 
-from pedsnn.cli import main as cli
 from pedsnn.data.dvspedx import discover
 from pedsnn.events.io import read_h5
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 VTEST = SHARED / "video" / "vtest.avi"
 REPO = Path(__file__).resolve().parents[1]
 
@@ -38,30 +37,24 @@ def videos(folder, n=3):
     return folder
 
 
-def run(capsys, *argv):
-    rc = cli(["convert", *map(str, argv), "--no-progress"])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
 def mtimes(out):
     return {p.name: (p / "manifest.json").stat().st_mtime_ns for p in out.iterdir() if (p / "manifest.json").exists()}
 
 
 def test_rerun_skips_finished_and_other_parameters_need_overwrite(tmp_path, capsys):
     src, out = videos(tmp_path / "in", 2), tmp_path / "out"
-    assert run(capsys, src, out)[0] == 0
+    assert run_convert(capsys, src, out)[0] == 0
     before = mtimes(out)
     assert sorted(before) == ["clip0", "clip1"]
 
-    rc, stdout, _ = run(capsys, src, out)
+    rc, stdout, _ = run_convert(capsys, src, out)
     assert rc == 0 and "2 of 2 sequences already converted" in stdout and mtimes(out) == before
 
-    rc, _, err = run(capsys, src, out, "--pos-thres", "0.3")
+    rc, _, err = run_convert(capsys, src, out, "--pos-thres", "0.3")
     assert rc == 1 and "other parameters" in err and "emulator.pos_thres: 0.15 -> 0.3" in err and "--overwrite" in err
     assert mtimes(out) == before
 
-    rc, _, err = run(capsys, src, out, "--pos-thres", "0.3", "--overwrite")
+    rc, _, err = run_convert(capsys, src, out, "--pos-thres", "0.3", "--overwrite")
     assert rc == 0, err
     m = json.loads((out / "clip0" / "manifest.json").read_text())
     assert m["params"]["emulator"]["pos_thres"] == 0.3 and mtimes(out) != before
@@ -71,7 +64,7 @@ def test_output_folder_that_is_not_a_conversion_is_not_replaced(tmp_path, capsys
     src, out = videos(tmp_path / "in", 1), tmp_path / "out"
     (out / "clip0").mkdir(parents=True)
     (out / "clip0" / "mine.txt").write_text("keep me")
-    rc, _, err = run(capsys, src, out)
+    rc, _, err = run_convert(capsys, src, out)
     assert rc == 1 and "clip0: exists and is not a finished pedsnn conversion" in err
     assert (out / "clip0" / "mine.txt").exists()
 
@@ -100,7 +93,7 @@ def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, 
     assert not (out / "b_long").exists()  # only a temporary `.b_long.tmp-PID`, never a half sequence
     before = mtimes(out)
 
-    rc, stdout, err = run(capsys, *argv[:-1])
+    rc, stdout, err = run_convert(capsys, *argv[:-1])
     assert rc == 0, err
     assert "1 of 3 sequences already converted" in stdout and "a_short:" not in stdout
     assert mtimes(out)["a_short"] == before["a_short"]
@@ -111,8 +104,8 @@ def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, 
 
 def test_two_workers_give_the_sequential_result(tmp_path, capsys):
     src = videos(tmp_path / "in", 3)
-    assert run(capsys, src, tmp_path / "one")[0] == 0
-    rc, stdout, err = run(capsys, src, tmp_path / "two", "--workers", "2")
+    assert run_convert(capsys, src, tmp_path / "one")[0] == 0
+    rc, stdout, err = run_convert(capsys, src, tmp_path / "two", "--workers", "2")
     assert rc == 0, err
     assert "converted 3 sequence(s)" in stdout
     for k in range(3):
@@ -120,5 +113,5 @@ def test_two_workers_give_the_sequential_result(tmp_path, capsys):
         assert len(a) > 0 and np.array_equal(a, b)
         m = json.loads((tmp_path / "two" / f"clip{k}" / "manifest.json").read_text())
         assert m["threads"] == {"cv2": 1, "OMP_NUM_THREADS": "1"}  # one thread per worker process
-    rc, _, err = run(capsys, src, tmp_path / "bad", "--workers", "0")
+    rc, _, err = run_convert(capsys, src, tmp_path / "bad", "--workers", "0")
     assert rc == 1 and "--workers" in err

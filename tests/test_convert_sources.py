@@ -1,24 +1,22 @@
 """Frame sources: real video and GIF, frame folders, and every bad input with a clear error."""
 
 import re
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from helpers import SHARED, need
 
 from pedsnn.errors import PedsnnError
-from pedsnn.events.sources import FolderSource, VideoSource, list_frame_files, open_source
+from pedsnn.events.sources import (
+    FolderSource,
+    VideoSource,
+    list_frame_files,
+    open_source,
+)
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 VTEST = SHARED / "video" / "vtest.avi"
 GIF = SHARED / "jaad_gifs" / "crossing_truth_vid_231.gif"
-
-
-def need(path):
-    if not path.exists():
-        pytest.skip(f"shared test data not found: {path}")
-    return path
 
 
 def write_frames(folder, n=6, size=(40, 30), start=0):

@@ -2,18 +2,18 @@
 splits, the manifest hash and the leakage audit."""
 
 import warnings
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import SHARED
+from test_data_util import make_cfg, onset_labels, write_domain
 
 from pedsnn.config import Config
 from pedsnn.data import splits
 from pedsnn.data.clips import ClipTable, make_clips
 from pedsnn.data.datasets import plan
 from pedsnn.errors import PedsnnError
-from test_data_util import make_cfg, onset_labels, write_domain
 
 
 def _seqs(domain, n_seq, n_frames, onset_every=2, names="seq_{:03d}"):
@@ -167,7 +167,6 @@ def test_paper_protocol_warns_about_leakage_in_prepare(tmp_path):
         prepare(make_cfg(tmp_path, roots), progress=False)  # grouped: no warning
 
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 JAAD_TAR = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 
 

@@ -1,16 +1,14 @@
 """The fast emulator gives exactly the events of the plain torch reference written the way v2e is."""
 
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import torch
+from helpers import SHARED
 
 from pedsnn.events import EventEmulator, preprocess
 from pedsnn.events.reference import ReferenceEmulator
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 VIDEO = SHARED / "video" / "vtest.avi"
 REF_INPUT = SHARED / "v2e_reference" / "input_640x360"
 

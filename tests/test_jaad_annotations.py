@@ -2,15 +2,14 @@
 
 import shutil
 import tarfile
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SHARED
 
 from pedsnn.data import jaad
 from pedsnn.errors import PedsnnError
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 TARBALL = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 
 
