@@ -1,5 +1,9 @@
 """`pedsnn bench emulator|train|stream --out FILE.json`: each benchmark writes its own section
-and keeps the other sections already in FILE (so one JSON file collects all of them)."""
+and keeps the other sections already in FILE (so one JSON file collects all of them).
+
+`stream` runs a randomly initialised model on a synthetic moving blob unless --checkpoint and
+--source give a trained model and real DVS frames: the event-driven layers cost in proportion to
+the spikes, so the trained model on its own data is the number that counts for a deployment."""
 
 import json
 from pathlib import Path
@@ -12,6 +16,9 @@ def add_arguments(p):
     p.add_argument("--out", required=True, help="JSON file (sections are merged into it)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (train/stream)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (smoke test)")
+    p.add_argument("--checkpoint", help="stream: a trained model (best.pt / last.pt) instead of a random one")
+    p.add_argument("--source", help="stream: DVS frames to replay (anything pedsnn predict reads)")
+    p.add_argument("--frames", type=int, default=None, help="stream: frames timed (default 600, --quick 60)")
 
 
 def main(args):
@@ -22,10 +29,37 @@ def main(args):
             from .events.bench import bench_emulator
 
             result.update(bench_emulator(quick=args.quick))
-        else:
-            from .model import bench
+        elif what == "stream":
+            from .model.bench import bench_stream
 
-            result.update(getattr(bench, f"bench_{what}")(device=args.device, quick=args.quick))
+            result.update(bench_stream(device=args.device, quick=args.quick, n_frames=args.frames, **_stream_inputs(args)))
+        else:
+            from .model.bench import bench_train
+
+            result.update(bench_train(device=args.device, quick=args.quick))
         with atomic_path(out) as tmp:
             tmp.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
+
+
+def _stream_inputs(args):
+    """model / frames for bench_stream from --checkpoint / --source (None: its defaults)."""
+    import numpy as np
+
+    from .errors import PedsnnError
+    from .predict import load_checkpoint_model, open_sequences
+
+    out = {}
+    if args.checkpoint:
+        out["model"], _ = load_checkpoint_model(args.checkpoint)
+    if args.source:
+        frames = []
+        for _, seq in open_sequences(args.source):
+            frames += [f for _, _, f in seq]
+            if len(frames) >= (args.frames or 600) + 40:
+                break
+        if len(frames) < 40:
+            raise PedsnnError(f"{args.source}: {len(frames)} DVS frames; the stream benchmark needs at least 40")
+        out["frames"] = np.stack(frames)
+        out["source"] = str(args.source)
+    return out

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from . import config as config_mod
+from .allocator import keep_freed_memory
 from .atomic import atomic_path
 from .errors import PedsnnError
 
@@ -60,6 +61,7 @@ def set_rng_state(state):
 
 
 def set_threads(cfg):
+    keep_freed_memory()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
 

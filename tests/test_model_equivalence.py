@@ -6,7 +6,7 @@ import copy
 import pytest
 import torch
 
-from pedsnn.model import fused
+from pedsnn.model import convsnn, fused
 from pedsnn.model.bench import float64_differences
 from pedsnn.model.convsnn import ConvSNN
 
@@ -79,6 +79,35 @@ def test_fast_path_equals_reference_in_float64(train, backend):
         assert fused.usable(clips(1, 1)) == (backend == "cpp")
     # the spikes really differ between clips (the check is not vacuous)
     assert fast.spike_rates(clips(3, 4)).get("lif3", 0) > 0
+
+
+@pytest.mark.parametrize("max_rate", [0.0, 1.0], ids=["dense", "event-driven"])
+def test_inference_equals_reference_in_float64(max_rate, backend, monkeypatch):
+    # without autograd the eval path runs the C++ inference kernels (cpp backend); with max_rate 1
+    # every spike-fed layer runs event-driven, with 0 none does
+    monkeypatch.setattr(convsnn, "EVENT_DRIVEN_MAX_RATE", max_rate)
+    model = randomised_model().eval()
+    x = clips(5, 6)
+    with torch.no_grad():
+        assert (model.forward_fast(x) - model.forward_reference(x)).abs().max() <= TOL
+        assert model.spike_rates(x) == spike_rates_reference(model, x)  # the same spikes, every layer
+
+
+def spike_rates_reference(model, x):
+    spikes = {}
+    model.forward_reference(x, spikes=spikes)
+    return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
+
+
+def test_a_clip_that_needs_a_gradient_gets_the_reference_gradient(backend):
+    fast = randomised_model(seed=8).train()
+    ref = copy.deepcopy(fast)
+    grads = []
+    for m, fwd in ((fast, fast.forward_fast), (ref, ref.forward_reference)):
+        x = clips(2, 3, seed=9).requires_grad_()
+        fwd(x).sum().backward()
+        grads.append(x.grad)
+    assert (grads[0] - grads[1]).abs().max() <= TOL
 
 
 def test_running_statistics_are_updated_once_per_timestep():

@@ -5,9 +5,11 @@ import warnings
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from pedsnn.model import fused
 from pedsnn.model.convsnn import ConvSNN
+from pedsnn.model.lif import lif_sequence
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -16,7 +18,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 def test_build_failure_warns_once_and_training_uses_the_torch_path(monkeypatch, tmp_path):
     monkeypatch.setattr(fused, "_ext", None)
     monkeypatch.setattr(fused, "_failed", False)
-    monkeypatch.setattr(fused, "SOURCE", tmp_path / "missing.cpp")  # as if no compiler could build it
+    monkeypatch.setattr(fused, "SOURCES", [tmp_path / "missing.cpp"])  # as if no compiler could build it
     torch.manual_seed(0)
     m = ConvSNN().train()
     x = torch.rand(2, 3, 1, 64, 64)
@@ -37,3 +39,58 @@ def test_kernels_apply_only_to_cpu_float_without_autocast():
     assert not fused.usable(x.half())
     with torch.autocast("cpu", dtype=torch.bfloat16):  # the bf16 opt-in stays on the torch path
         assert not fused.usable(x)
+
+
+def need_kernels():
+    if fused.extension() is None:
+        pytest.skip("C++ kernels unavailable here (no compiler or ninja)")
+    return fused.extension()
+
+
+def spikes(shape, rate, seed, channels_last=True):
+    g = torch.Generator().manual_seed(seed)
+    s = (torch.rand(shape, generator=g, dtype=torch.float64) < rate).double()
+    return s.contiguous(memory_format=torch.channels_last) if channels_last else s
+
+
+@pytest.mark.parametrize("ci, co, size", [(16, 32, 32), (32, 64, 16), (3, 16, 5)])
+def test_event_driven_conv_equals_the_dense_conv(ci, co, size):
+    ext = need_kernels()
+    g = torch.Generator().manual_seed(1)
+    w, b = torch.randn(co, ci, 3, 3, generator=g, dtype=torch.float64), torch.randn(co, generator=g, dtype=torch.float64)
+    for rate in (0.0, 0.05, 0.5, 1.0):  # no spike, sparse, dense, every input (all borders)
+        s = spikes((4, ci, size, size), rate, seed=int(rate * 100))
+        z = ext.spike_conv3x3(s, w.permute(2, 3, 1, 0).contiguous(), b)
+        assert z.is_contiguous(memory_format=torch.channels_last)
+        assert (z - F.conv2d(s, w, b, padding=1)).abs().max() < 1e-12
+
+
+def test_event_driven_linear_equals_the_dense_linear():
+    ext = need_kernels()
+    g = torch.Generator().manual_seed(2)
+    w, b = torch.randn(256, 4096, generator=g, dtype=torch.float64), torch.randn(256, generator=g, dtype=torch.float64)
+    for rate in (0.0, 0.02, 0.6):
+        s = spikes((9, 4096), rate, seed=3, channels_last=False)
+        assert (ext.spike_linear(s, w.t().contiguous(), b) - F.linear(s, w, b)).abs().max() < 1e-12
+
+
+def test_pool_lif_equals_max_pooling_then_the_lif_sequence():
+    ext = need_kernels()
+    g = torch.Generator().manual_seed(4)
+    T, B = 5, 3
+    for K, shape in ((2, (T * B, 32, 16, 16)), (1, (T * B, 16, 8, 8)), (1, (T * B, 256))):
+        z = torch.randn(shape, generator=g, dtype=torch.float64)
+        z = z.contiguous(memory_format=torch.channels_last) if z.dim() == 4 else z
+        pooled = F.max_pool2d(z, K) if K > 1 else z
+        expected = lif_sequence(pooled.reshape(T, B, -1), tau=3.0, v_th=0.3, v_leak=0.1)
+        assert torch.equal(ext.pool_lif(z, T, K, 3.0, 0.3, 0.1).reshape(T, B, -1), expected)
+
+
+def test_first_layer_inference_kernel_equals_conv_then_pooling():
+    ext = need_kernels()
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand(6, 1, 64, 64, generator=g, dtype=torch.float64)
+    w, b = torch.randn(16, 1, 3, 3, generator=g, dtype=torch.float64), torch.randn(16, generator=g, dtype=torch.float64)
+    y = ext.conv1_pool_eval(x, w, b)
+    assert y.is_contiguous(memory_format=torch.channels_last)
+    assert (y - F.max_pool2d(F.conv2d(x, w, b, padding=1), 2)).abs().max() < 1e-12

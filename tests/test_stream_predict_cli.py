@@ -1,4 +1,5 @@
 import dataclasses
+import json
 import subprocess
 import sys
 
@@ -117,3 +118,26 @@ def test_bad_inputs_are_one_line_errors(tmp_path, checkpoint, capsys):
     r = subprocess.run([sys.executable, "-m", "pedsnn", "predict", str(checkpoint), str(tmp_path / "notes.txt")],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_bench_stream_replays_a_trained_model_on_real_frames(tmp_path, checkpoint, capsys):
+    seq = tmp_path / "walk_01"
+    seq.mkdir()
+    rng = np.random.default_rng(1)
+    for n in range(60):
+        cv2.imwrite(str(seq / f"{n}-0.png"), rng.choice(np.array([0, 127, 255], np.uint8), (64, 64), p=[0.1, 0.8, 0.1]))
+    out = tmp_path / "bench.json"
+    assert main(["bench", "stream", "--checkpoint", str(checkpoint), "--source", str(seq), "--out", str(out)]) == 0
+    s = json.loads(out.read_text())["stream"]
+    assert s["model"] == "trained" and s["frames_source"] == str(seq)
+    assert s["frames"] == 60 - 29 and len(s["frames_per_s_rounds"]) == 5  # the first T + 20 warm up
+    assert 0 < s["spike_rates"]["lif1"] < 1
+
+
+def test_bench_stream_with_too_few_frames_is_one_clear_error(tmp_path, checkpoint, capsys):
+    seq = tmp_path / "walk_02"
+    seq.mkdir()
+    for n in range(10):
+        cv2.imwrite(str(seq / f"{n}-0.png"), np.full((64, 64), 127, np.uint8))
+    assert main(["bench", "stream", "--source", str(seq), "--out", str(tmp_path / "b.json")]) != 0
+    assert "10 DVS frames" in capsys.readouterr().err

@@ -21,6 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..allocator import keep_freed_memory
+from . import convsnn
 from .convsnn import ConvSNN
 from .stream import StreamingPredictor
 
@@ -84,6 +86,7 @@ def float64_differences(device="cpu", batch=4, T=4, seed=0):
 
 def bench_train(device="cpu", quick=False, threads=2, steps=None):
     device = torch.device(device)
+    keep_freed_memory()  # as pedsnn train does
     old_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -144,36 +147,55 @@ def moving_blob_frames(n, seed=0):
     return frames
 
 
-def bench_stream(device="cpu", quick=False, n_frames=None):
+def bench_stream(device="cpu", quick=False, n_frames=None, model=None, frames=None, rounds=5, source=None):
+    """`model` (default: the seeded random initialisation) and `frames` (uint8 [N, 64, 64], default:
+    moving_blob_frames; `source` names them in the result) can be given: the event-driven layers'
+    cost follows the spike rates, which are reported. The timed frames are replayed in `rounds`
+    parts; frames_per_s is the median part's rate (the host's noise hits single parts)."""
     device = torch.device(device)
     old_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         torch.manual_seed(0)
-        model = ConvSNN().to(device).eval()
-        sp = StreamingPredictor(model, T=T)
+        trained = model is not None
+        model = (model or ConvSNN()).to(device).eval()
         n = n_frames or (60 if quick else 600)
-        frames = moving_blob_frames(T + 20 + n)
+        frames = moving_blob_frames(T + 20 + n) if frames is None else np.asarray(frames)[:T + 20 + n]
+        if len(frames) < T + 20 + rounds:
+            raise ValueError(f"bench_stream needs at least {T + 20 + rounds} frames, got {len(frames)}")
+        n = len(frames) - T - 20
+        sp = StreamingPredictor(model, T=T)
         for f in frames[: T + 20]:  # fill the window and warm up
             sp.push(f)
-        lat = []
-        t_start = time.perf_counter()
-        for f in frames[T + 20:]:
-            t0 = time.perf_counter()
-            sp.push(f)  # returns a Python float: on CUDA that synchronises
-            lat.append(time.perf_counter() - t0)
-        total = time.perf_counter() - t_start
+        lat, per_round = [], []
+        for chunk in np.array_split(frames[T + 20:], rounds):
+            t_start = time.perf_counter()
+            for f in chunk:
+                t0 = time.perf_counter()
+                sp.push(f)  # returns a Python float: on CUDA that synchronises
+                lat.append(time.perf_counter() - t0)
+            per_round.append(len(chunk) / (time.perf_counter() - t_start))
+        with torch.no_grad():
+            clips = torch.from_numpy(frames[T + 20:]).to(device).float().div(255)
+            clips = clips[: len(clips) // T * T].view(-1, T, 1, 64, 64)
+            rates = model.spike_rates(clips)
     finally:
         torch.set_num_threads(old_threads)
     lat = np.array(lat) * 1e3
     return {
         "stream": {
-            "frames_per_s": round(n / total, 1),
+            "frames_per_s": round(statistics.median(per_round), 1),
+            "frames_per_s_rounds": [round(r, 1) for r in per_round],
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 3),
             "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
             "threads": 1,
             "T": T,
             "device": str(device),
+            "frames": n,
+            "model": "trained" if trained else "random init (seed 0)",
+            "frames_source": source or "moving_blob_frames",
+            "spike_rates": {k: round(v, 4) for k, v in rates.items()},
+            "event_driven_max_rate": convsnn.EVENT_DRIVEN_MAX_RATE,
             "load_average_1min": _load(),
         }
     }

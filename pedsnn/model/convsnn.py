@@ -23,6 +23,8 @@ other in float64: outputs, gradients and BN running statistics):
     pooling, LIF) is one autograd node instead (`_forward_train_fused`); same maths, same tests.
   * evaluation: BN uses running statistics, so every layer is stateless per frame up to its LIF:
     BN is folded into the conv / linear weights and each layer runs on all B*T frames at once.
+    Without autograd on CPU, C++ kernels run it: pooling + LIF over all T in one pass, and the
+    layers fed by spikes (conv2, conv3, fc1) event-driven while few inputs spike (fused.py).
     `StreamingPredictor` (stream.py) reuses exactly this code.
 """
 
@@ -116,9 +118,10 @@ class ConvSNN(nn.Module):
         return self.forward_eval(x, spikes=spikes)
 
     def _forward_train(self, x, spikes=None, update_stats=True):
-        # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it)
+        # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it; so does
+        # a clip that needs a gradient, which the C++ first layer does not compute)
         bns = (self.bn1, self.bn2, self.bn3, self.bn_fc)
-        if fused.usable(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
+        if fused.usable(x) and x.shape[0] > 1 and not x.requires_grad and all(bn.training for bn in bns):
             return self._forward_train_fused(x, spikes, update_stats)
         B, T = x.shape[:2]
         lif = self.lif_params()
@@ -188,37 +191,75 @@ class ConvSNN(nn.Module):
             params[f"conv{k + 1}"] = ((conv.weight * a.view(-1, 1, 1, 1)).contiguous(memory_format=CL), b)
         a, b = _bn_affine(self.bn_fc)
         params["fc1"] = (self.fc1.weight * a.view(-1, 1), self.fc1.bias * a + b)
+        if not torch.is_grad_enabled():  # the layers fed by spikes, laid out for the event-driven kernels
+            fc = params["fc1"][0].view(-1, CHANNELS[3], 8, 8)
+            params["events"] = {"conv2": params["conv2"][0].permute(2, 3, 1, 0).contiguous(),
+                                "conv3": params["conv3"][0].permute(2, 3, 1, 0).contiguous(),
+                                "fc1": fc.permute(2, 3, 1, 0).reshape(-1, fc.shape[0]).contiguous()}
         return params
 
     def layer1_currents(self, frames, params=None):
         """Input currents of the first LIF layer for independent frames [N, 1, 64, 64] (eval mode):
         MaxPool2d(2)(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
         params = params or self.eval_params()
+        if _inference(frames) and self.conv1.out_channels == fused.extension().conv1_channels():
+            return fused.extension().conv1_pool_eval(frames.contiguous(), *params["conv1"])
         with torch.autocast(frames.device.type, enabled=False):  # as _InputConv: the input stays exact
-            return _conv_pool(frames.contiguous(memory_format=CL), *params["conv1"])
+            z = _channels_last(F.conv2d(frames.contiguous(memory_format=CL), *params["conv1"], padding=1))
+            return _channels_last(F.max_pool2d(z, 2))
 
     def forward_eval(self, x, spikes=None, params=None):
-        """Eval-mode forward on all B*T frames at once (BN with running statistics)."""
+        """Eval-mode forward on all B*T frames at once (BN with running statistics), in chunks of
+        clips so that each conv output stays a few MB (big fresh allocations cost more in page
+        faults than the conv itself on small machines)."""
         check_input(x)
         B, T = x.shape[:2]
         params = params or self.eval_params()
-        frames = x.transpose(0, 1).reshape(T * B, *x.shape[2:])  # time-major: [t][b]
-        return self.forward_from_layer1(self.layer1_currents(frames, params).view(T, B, -1, 32, 32), spikes, params)
+        out = []
+        for c in x.split(max(1, EVAL_CHUNK_FRAMES // T)):
+            frames = c.transpose(0, 1).reshape(-1, *x.shape[2:])  # time-major: [t][b]
+            cur = self.layer1_currents(frames, params).view(T, c.shape[0], -1, 32, 32)
+            out.append(self.forward_from_layer1(cur, spikes, params))
+        return torch.cat(out)
 
     def forward_from_layer1(self, currents, spikes=None, params=None):
         """Eval-mode forward from the first LIF layer's input currents [T, B, 16, 32, 32] -> logits [B, 2]."""
         params = params or self.eval_params()
-        lif = self.lif_params()
         T, B = currents.shape[:2]
-        cur = currents.reshape(T * B, *currents.shape[2:]).contiguous(memory_format=CL)
-        for k in range(3):
-            s = lif_sequence(cur.view(T, B, *cur.shape[1:]), **lif)
-            _record(spikes, LAYERS[k], s.unbind(0))
-            s = s.view(T * B, *s.shape[2:])
-            cur = _conv_pool(s, *params[f"conv{k + 2}"]) if k < 2 else _f32(F.linear(s.flatten(1), *params["fc1"]), s)
-        s = lif_sequence(cur.view(T, B, -1), **lif)
-        _record(spikes, LAYERS[3], s.unbind(0))
-        return _f32(self.fc_out(s), s).mean(0)
+        z, K = currents.reshape(T * B, *currents.shape[2:]).contiguous(memory_format=CL), 1
+        for k, name in enumerate(("conv2", "conv3", "fc1")):
+            s = self._pool_lif(z, T, K)  # [T*B, C, H, W], time-major
+            _record(spikes, LAYERS[k], s.view(T, B, *s.shape[1:]))
+            z = self._spike_input_layer(s, name, params)
+            K = 1 if name == "fc1" else 2  # a conv's 2x2 max pooling is done by the next _pool_lif
+        s = self._pool_lif(z, T, K)
+        _record(spikes, LAYERS[3], s.view(T, B, -1))
+        return _f32(self.fc_out(s), s).view(T, B, -1).mean(0)
+
+    def _spike_input_layer(self, s, name, params):
+        """conv3x3 `name` (conv2, conv3) or fc1 of spikes s, BN folded in. In inference with the C++
+        kernels and at most EVENT_DRIVEN_MAX_RATE of s spiking: event-driven (cost in proportion to
+        the spikes, csrc/infer.cpp); else dense."""
+        w, b = params[name]
+        events = params.get("events")
+        if events and _inference(s) and float(s.sum()) <= EVENT_DRIVEN_MAX_RATE * s.numel():
+            ext = fused.extension()
+            if name == "fc1":  # channels-last spikes as (h, w, c) rows: the order of events["fc1"]
+                return ext.spike_linear(s.permute(0, 2, 3, 1).reshape(s.shape[0], -1), events[name], b)
+            return ext.spike_conv3x3(s, events[name], b)
+        if name == "fc1":
+            return _f32(F.linear(s.flatten(1), w, b), s)
+        return _f32(_channels_last(F.conv2d(s, w, b, padding=1)), s)
+
+    def _pool_lif(self, z, T, K):
+        """Spikes of LIF over t, from v = 0, of MaxPool2d(K)(z) for time-major z [T*B, ...]: one C++
+        pass when no gradient is needed, else max pooling + lif_sequence."""
+        lif = self.lif_params()
+        if _inference(z):
+            return fused.extension().pool_lif(z, T, K, lif["tau"], lif["v_th"], lif["v_leak"])
+        if K > 1:
+            z = _channels_last(F.max_pool2d(z, K))
+        return lif_sequence(z.view(T, -1, *z.shape[1:]), **lif).view(z.shape)
 
     @torch.no_grad()
     def spike_rates(self, x):
@@ -228,7 +269,7 @@ class ConvSNN(nn.Module):
         check_input(x)
         spikes = {}
         self.forward_fast(x, spikes=spikes, update_stats=False)
-        return {k: float(torch.stack([s.float().mean() for s in v]).mean()) for k, v in spikes.items()}
+        return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
 
 
 def check_input(x):
@@ -237,23 +278,23 @@ def check_input(x):
         raise ValueError(f"ConvSNN expects x of shape [B, T, 1, 64, 64], got {shape}")
 
 
+def _inference(x):
+    """Whether the C++ inference kernels (no backward) apply: usable on x, and autograd off."""
+    return fused.usable(x) and not torch.is_grad_enabled()
+
+
 def _record(spikes, name, ss):
+    """Append the spikes of each timestep (ss: T tensors, or one tensor [T, ...]) to spikes[name]."""
     if spikes is not None:
         spikes.setdefault(name, []).extend(s.detach() for s in ss)
 
 
-# Frames per call in the eval path: bounded so each conv output stays a few MB (big fresh
-# allocations cost more in page faults than the conv itself on small machines).
-EVAL_CHUNK_BYTES = 8 << 20
-
-
-def _conv_pool(s, w, b):
-    """MaxPool2d(2)(conv(s, w) + b) over frames [N, C, H, W] in chunks of frames."""
-    per_frame = w.shape[0] * s.shape[2] * s.shape[3] * s.element_size()
-    n = max(1, EVAL_CHUNK_BYTES // per_frame)
-    if s.shape[0] <= n:
-        return F.max_pool2d(_channels_last(_f32(F.conv2d(s, w, b, padding=1), s)), 2)
-    return torch.cat([F.max_pool2d(_channels_last(_f32(F.conv2d(c, w, b, padding=1), s)), 2) for c in s.split(n)])
+# Frames per chunk of the eval path (see forward_eval): its largest conv output is 128 KB a frame.
+EVAL_CHUNK_FRAMES = 128
+# Largest fraction of spiking inputs for which a layer runs event-driven: where the dense layers get
+# faster on uniformly random spikes (25-35 % for conv2, conv3 and fc1 on one core here). Real spikes
+# cluster around edges and movement, which favours the event-driven kernels further.
+EVENT_DRIVEN_MAX_RATE = 0.3
 
 
 def _f32(z, like):

@@ -9,8 +9,6 @@ frames as one batch, through the same code as `ConvSNN.forward_eval`, with the B
 computed once. The probability equals the model's output on that clip (tests check it).
 """
 
-from collections import deque
-
 import numpy as np
 import torch
 
@@ -34,27 +32,35 @@ class StreamingPredictor:
         self.dtype = next(model.parameters()).dtype
         with torch.no_grad():
             self.params = model.eval_params()
-        self.currents = deque(maxlen=T)  # layer-1 LIF input currents of the last T frames
+        # layer-1 LIF input currents of the last T frames: frame n is kept at n % T and n % T + T, so
+        # the last T frames in order are always one slice (no copy per push)
+        self.ring = None
         self.n_frames = 0
 
     def reset(self):
         """Forget the window (a new sequence starts)."""
-        self.currents.clear()
         self.n_frames = 0
 
     @torch.no_grad()
     def push(self, frame):
-        x = self._to_tensor(frame)
-        self.currents.append(self.model.layer1_currents(x, self.params))  # [1, 16, 32, 32]
+        cur = self.model.layer1_currents(self._to_tensor(frame), self.params)  # [1, 16, 32, 32]
+        if self.ring is None:
+            self.ring = torch.empty((2 * self.T, *cur.shape[1:]), dtype=cur.dtype, device=cur.device,
+                                    memory_format=torch.channels_last)
+        i = self.n_frames % self.T
+        self.ring[i] = self.ring[i + self.T] = cur[0]
         self.n_frames += 1
-        if len(self.currents) < self.T:
+        if self.n_frames < self.T:
             return None
         return float(self.probabilities()[0, 1])
 
     @torch.no_grad()
     def probabilities(self):
         """Softmax over the two classes for the current window, [1, 2]."""
-        cur = torch.cat(tuple(self.currents))[:, None]  # [T, B=1, 16, 32, 32], channels-last
+        if self.n_frames < self.T:
+            raise PedsnnError(f"the window is not full yet: {self.n_frames} of {self.T} frames pushed")
+        i = self.n_frames % self.T  # the oldest frame of the window
+        cur = self.ring[i:i + self.T, None]  # [T, B=1, 16, 32, 32], channels-last
         return torch.softmax(self.model.forward_from_layer1(cur, params=self.params), dim=1)
 
     def _to_tensor(self, frame):

@@ -1,43 +1,29 @@
-// Fused memory-bound work of one Conv-SNN layer in the fast training path (pedsnn/model/fused.py).
+// Training kernels: the memory-bound work of one Conv-SNN layer (pedsnn/model/fused.py, LIFLayer).
 //
 // Per timestep t the layer computes  s_t = LIF_t(pool_K(BN_t(z_t)))  where z_t is the conv output,
 // BN_t uses timestep t's batch statistics, pool_K is K x K max pooling (K = 2; K = 1 for the FC
 // layer) and LIF carries the membrane potential v from t-1. Done with separate torch ops this is
-// ~10 passes over full-size tensors per timestep; here the forward reads z_t once (pool_stats, on
-// batch chunks right after their conv, while z is in cache) and the backward reads it once and
-// writes dL/dz_t once (bn_pool_backward); everything else touches pooled-size data only.
+// ~10 passes over full-size tensors per timestep; here the forward reads z_t once (pool_stats) and
+// the backward reads it once and writes dL/dz_t once (bn_pool_backward); everything else touches
+// pooled-size data only. The first layer (one input channel) computes its conv itself, two image
+// rows at a time, so its z_t is never written (conv1_pool_stats, conv1_bn_pool_backward).
 //
 // Max pooling commutes with BN's per-channel map y = a z + b (a = gamma * invstd): it is max
 // pooling of z where gamma >= 0 and min pooling where gamma < 0 (max of sign * z, exact), so the
 // pooled z (u) is normalised after pooling. Ties keep the first window position, as MaxPool2d does.
 // The position is not stored: the backward reads z anyway and finds it again the same way.
 //
-// Layouts (channels-last): z_t [B][H][W][C]; pooled tensors [B][H/K][W/K][C], and [T][...] over t.
-// Reductions go through per-batch-row partial sums in double, added in a fixed order, so results
-// do not depend on the number of threads. Inner loops run over channels with restrict pointers
-// so that the compiler vectorises them.
+// Layouts: z_t [B][H][W][C]; pooled tensors [B][H/K][W/K][C], and [T][...] over t. Reductions go
+// through per-batch-row partial sums in double, added in a fixed order, so results do not depend
+// on the number of threads.
 //
 // Only light ATen headers and TORCH_LIBRARY (no pybind11 / torch/extension.h): compiles in seconds.
-#include <ATen/Dispatch.h>
-#include <ATen/Parallel.h>
-#include <ATen/core/Tensor.h>
-#include <ATen/ops/empty.h>
-#include <ATen/ops/empty_like.h>
-#include <torch/library.h>
+#include "common.h"
 
-#include <algorithm>
-#include <cmath>
-#include <vector>
-
-#define R __restrict__
-
+namespace pedsnn {
 namespace {
 
 constexpr double PI = 3.14159265358979323846;
-
-int64_t grain(int64_t work_per_row) {  // batch rows per task: tasks of >= ~64k elements
-  return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, work_per_row));
-}
 
 template <typename T>
 std::vector<T> signs(const at::Tensor& gamma) {  // +1 / -1: pool max(sign * z)
@@ -50,9 +36,11 @@ std::vector<T> signs(const at::Tensor& gamma) {  // +1 / -1: pool max(sign * z)
 // --- inner loops on raw pointers (one pooled row, or one pixel), so that they vectorise ---------
 
 // Pooled row: u = picked window value, and shifted sums of z, z^2 per channel. z0, z1: image rows.
-template <typename T, int K>
+// CC > 0: C = CC at compile time (the first layer), else C = Cn.
+template <typename T, int K, int CC = 0>
 void pool_stats_row(const T* R z0, const T* R z1, T* R u, double* R sum, double* R sq, const T* R sg,
-                    const double* R sh, int64_t Wo, int64_t C) {
+                    const double* R sh, int64_t Wo, int64_t Cn) {
+  const int64_t C = CC ? CC : Cn;
   for (int64_t px = 0; px < Wo; ++px, z0 += K * C, z1 += K * C, u += C) {
     if constexpr (K == 1) {
       for (int64_t c = 0; c < C; ++c) {
@@ -73,15 +61,31 @@ void pool_stats_row(const T* R z0, const T* R z1, T* R u, double* R sum, double*
   }
 }
 
-// BN affine + one LIF step over n pixels of C channels.
+// Weight gradient of conv1_rows: acc [9][C1] += sum over the n rows' pixels of x_tap * gz.
 template <typename T>
-void bn_lif_pixels(const T* R u, T* R v, T* R h, T* R s, const T* R a, const T* R off, int64_t n, int64_t C,
-                   bool first, T tau, T vth, T vl) {
+void conv1_rows_wgrad(const T* R p, const T* R gz, T* R acc, int64_t y0, int64_t n, int64_t W) {
+  const int64_t ps = W + 2;
+  Vec<T> a[9];
+  for (int k = 0; k < 9; ++k) a[k] = vload(acc + k * C1);
+  for (int64_t y = y0; y < y0 + n; ++y)
+    for (int64_t x = 0; x < W; ++x, gz += C1) {
+      const T* q = p + y * ps + x;
+      const Vec<T> g = vload(gz);
+      for (int k = 0; k < 9; ++k) a[k] += q[(k / 3) * ps + k % 3] * g;
+    }
+  for (int k = 0; k < 9; ++k) vstore(acc + k * C1, a[k]);
+}
+
+// BN affine + one LIF step over n pixels of C channels (CC > 0: C = CC at compile time).
+template <typename T, int CC = 0>
+void bn_lif_pixels(const T* R u, T* R v, T* R h, T* R s, const T* R a, const T* R off, int64_t n, int64_t Cn,
+                   bool first, T rtau, T vth, T vl) {
+  const int64_t C = CC ? CC : Cn;
   for (int64_t i = 0; i < n; ++i, u += C, v += C, h += C, s += C)
     for (int64_t c = 0; c < C; ++c) {
       T y = a[c] * u[c] + off[c];
       T vv = first ? T(0) : v[c];
-      T hh = vv + (-(vv - vl) + y) / tau;  // lif.lif_step's charge equation
+      T hh = lif_charge(vv, y, rtau, vl);
       h[c] = hh;
       s[c] = hh >= vth ? T(1) : T(0);
       v[c] = hh >= vth ? vl : hh;
@@ -89,9 +93,10 @@ void bn_lif_pixels(const T* R u, T* R v, T* R h, T* R s, const T* R a, const T* 
 }
 
 // One LIF backward step for C channels of one pixel: gv (dL/dv after this step) in, dL/dv before out.
-template <typename T>
+template <typename T, int CC = 0>
 void lif_backward_pixel(const T* R h, const T* R u, const T* R gs, const T* R mean, T* R gv, T* R gy,
-                        double* R red1, double* R red2, int64_t C, T tau, T vth, T vl, T scale) {
+                        double* R red1, double* R red2, int64_t Cn, T rtau, T vth, T vl, T scale) {
+  const int64_t C = CC ? CC : Cn;
   const T pi2 = T(PI * PI);
   for (int64_t c = 0; c < C; ++c) {
     T hh = h[c], x = hh - vth;
@@ -99,7 +104,7 @@ void lif_backward_pixel(const T* R h, const T* R u, const T* R gs, const T* R me
     T keep = hh >= vth ? T(0) : T(1);    // 1 - s
     // h -> s (surrogate) and h -> v = h (1 - s) + v_leak s, the spike in the reset not detached
     T gh = sg * (gs[c] + gv[c] * (vl - hh)) + gv[c] * keep;
-    T gi = gh / tau;  // h = v + (v_leak - v + y) / tau
+    T gi = gh * rtau;  // h = v + (v_leak - v + y) / tau
     gv[c] = gh - gi;
     gy[c] = gi;
     red1[c] += double(gi);
@@ -108,9 +113,10 @@ void lif_backward_pixel(const T* R h, const T* R u, const T* R gs, const T* R me
 }
 
 // Pooled row of the BN + pooling backward (formula at bn_pool_backward_impl).
-template <typename T, int K>
+template <typename T, int K, int CC = 0>
 void bn_pool_backward_row(const T* R z0, const T* R z1, const T* R gy, T* R g0, T* R g1, const T* R sg,
-                          const T* R mean, const T* R gm, const T* R k, const T* R sc, int64_t Wo, int64_t C) {
+                          const T* R mean, const T* R gm, const T* R k, const T* R sc, int64_t Wo, int64_t Cn) {
+  const int64_t C = CC ? CC : Cn;
   for (int64_t px = 0; px < Wo; ++px, z0 += K * C, z1 += K * C, g0 += K * C, g1 += K * C, gy += C) {
     if constexpr (K == 1) {
       for (int64_t c = 0; c < C; ++c) g0[c] = (gy[c] - gm[c] - (z0[c] - mean[c]) * k[c]) * sc[c];
@@ -136,10 +142,9 @@ void bn_pool_backward_row(const T* R z0, const T* R z1, const T* R gy, T* R g0, 
 
 // --- per-layer steps ----------------------------------------------------------------------------
 
-// Forward, pass 1 on a chunk of a timestep's batch: u = the pooled z; adds the chunk's shifted sums
-// of z and z^2 per channel to sums [2][C] (shift: a value of each channel, as the caller chose for
-// the whole timestep; it avoids cancellation in sum z^2 - (sum z)^2 / n). The caller runs it right
-// after the chunk's conv, while z is in cache.
+// Forward, pass 1 on a timestep's batch (or part of it): u = the pooled z; adds the shifted sums of
+// z and z^2 per channel to sums [2][C] (shift: a value of each channel, as the caller chose for the
+// whole timestep; it avoids cancellation in sum z^2 - (sum z)^2 / n).
 template <typename T, int K>
 void pool_stats_impl(const at::Tensor& z, const at::Tensor& gamma, const double* shift, const at::Tensor& u,
                      double* sums) {
@@ -149,12 +154,46 @@ void pool_stats_impl(const at::Tensor& z, const at::Tensor& gamma, const double*
   const std::vector<T> sgn = signs<T>(gamma);
   std::vector<double> part(B * 2 * C, 0.0);  // per batch row, added in order below
   at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
-    for (int64_t b = b0; b < b1; ++b)
+    with_channels(C, [&](auto cc) {
+      for (int64_t b = b0; b < b1; ++b)
+        for (int64_t py = 0; py < Ho; ++py) {
+          const T* z0 = zp + (b * H + py * K) * W * C;
+          pool_stats_row<T, K, decltype(cc)::value>(z0, z0 + (K - 1) * W * C, up + (b * Ho + py) * Wo * C,
+                                                    &part[b * 2 * C], &part[b * 2 * C + C], sgn.data(), shift, Wo, C);
+        }
+    });
+  });
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t i = 0; i < 2 * C; ++i) sums[i] += part[b * 2 * C + i];
+}
+
+// The first layer's forward pass 1 on a whole timestep, conv included: x [B][H][W] (one channel),
+// w9 [9][C]. As pool_stats_impl, but z is computed two image rows at a time into a small buffer
+// and never written out (the backward recomputes it). shift: z of batch row 0 at pixel (0, 0).
+template <typename T>
+void conv1_pool_stats_impl(const at::Tensor& x, const std::vector<T>& w9, const at::Tensor& gamma, double* shift,
+                           const at::Tensor& u, double* sums) {
+  const int64_t B = x.size(0), H = x.size(2), W = x.size(3), C = gamma.numel(), Ho = H / 2, Wo = W / 2;
+  const T* xp = x.data_ptr<T>();
+  T* up = u.data_ptr<T>();
+  const std::vector<T> sgn = signs<T>(gamma);
+  {
+    std::vector<T> p((H + 2) * (W + 2), T(0)), z(W * C);
+    pad_frame(xp, p.data(), H, W);
+    conv1_rows<T>(p.data(), w9.data(), z.data(), 0, 1, W);
+    for (int64_t c = 0; c < C; ++c) shift[c] = double(z[c]);
+  }
+  std::vector<double> part(B * 2 * C, 0.0);
+  at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
+    std::vector<T> p((H + 2) * (W + 2), T(0)), z(2 * W * C);
+    for (int64_t b = b0; b < b1; ++b) {
+      pad_frame(xp + b * H * W, p.data(), H, W);
       for (int64_t py = 0; py < Ho; ++py) {
-        const T* z0 = zp + (b * H + py * K) * W * C;
-        pool_stats_row<T, K>(z0, z0 + (K - 1) * W * C, up + (b * Ho + py) * Wo * C, &part[b * 2 * C],
+        conv1_rows<T>(p.data(), w9.data(), z.data(), 2 * py, 2, W);
+        pool_stats_row<T, 2, C1>(z.data(), z.data() + W * C, up + (b * Ho + py) * Wo * C, &part[b * 2 * C],
                              &part[b * 2 * C + C], sgn.data(), shift, Wo, C);
       }
+    }
   });
   for (int64_t b = 0; b < B; ++b)
     for (int64_t i = 0; i < 2 * C; ++i) sums[i] += part[b * 2 * C + i];
@@ -191,9 +230,11 @@ void bn_lif_impl(const at::Tensor& u, const double* sums, const double* shift, d
   const int64_t rows = 64;  // pixels per task unit
   at::parallel_for(0, (npix + rows - 1) / rows, grain(rows * C), [&](int64_t i0, int64_t i1) {
     std::vector<T> h(rows * C);  // not kept: the backward recomputes it
-    for (int64_t p = i0 * rows; p < std::min(npix, i1 * rows); p += rows)
-      bn_lif_pixels<T>(up + p * C, vp + p * C, h.data(), sp + p * C, a.data(), off.data(), std::min(rows, npix - p),
-                       C, first, T(tau), T(v_th), T(v_leak));
+    with_channels(C, [&](auto cc) {
+      for (int64_t p = i0 * rows; p < std::min(npix, i1 * rows); p += rows)
+        bn_lif_pixels<T, decltype(cc)::value>(up + p * C, vp + p * C, h.data(), sp + p * C, a.data(), off.data(),
+                                              std::min(rows, npix - p), C, first, T(1 / tau), T(v_th), T(v_leak));
+    });
   });
 }
 
@@ -220,21 +261,24 @@ void lif_backward_impl(const std::vector<at::Tensor>& us, const std::vector<at::
     // h for all T stays in cache between the forward recomputation and the reverse sweep
     const int64_t block = std::max<int64_t>(1, 1024 / C);
     std::vector<T> gv(block * C), v(block * C), s(block * C), h(Tn * block * C);
-    for (int64_t b = b0; b < b1; ++b)
-      for (int64_t p0 = 0; p0 < npix; p0 += block) {
-        const int64_t np = std::min(npix, p0 + block) - p0, o = b * P + p0 * C;
-        for (int64_t t = 0; t < Tn; ++t)
-          bn_lif_pixels<T>(upp[t] + o, v.data(), &h[t * block * C], s.data(), &a[t * C], &off[t * C], np, C, t == 0,
-                           T(tau), T(v_th), T(v_leak));
-        std::fill(gv.begin(), gv.end(), T(0));  // nothing flows in from after the last step
-        for (int64_t t = Tn - 1; t >= 0; --t) {
-          double* red1 = &part[((b * Tn + t) * 2) * C];
-          for (int64_t i = 0; i < np; ++i)
-            lif_backward_pixel<T>(&h[(t * block + i) * C], upp[t] + o + i * C, gsp[t] + o + i * C, st + t * 2 * C,
-                                  &gv[i * C], gyp + t * B * P + o + i * C, red1, red1 + C, C, T(tau), T(v_th),
-                                  T(v_leak), T(scale));
+    with_channels(C, [&](auto cc) {
+      constexpr int CC = decltype(cc)::value;
+      for (int64_t b = b0; b < b1; ++b)
+        for (int64_t p0 = 0; p0 < npix; p0 += block) {
+          const int64_t np = std::min(npix, p0 + block) - p0, o = b * P + p0 * C;
+          for (int64_t t = 0; t < Tn; ++t)
+            bn_lif_pixels<T, CC>(upp[t] + o, v.data(), &h[t * block * C], s.data(), &a[t * C], &off[t * C], np, C,
+                                 t == 0, T(1 / tau), T(v_th), T(v_leak));
+          std::fill(gv.begin(), gv.end(), T(0));  // nothing flows in from after the last step
+          for (int64_t t = Tn - 1; t >= 0; --t) {
+            double* red1 = &part[((b * Tn + t) * 2) * C];
+            for (int64_t i = 0; i < np; ++i)
+              lif_backward_pixel<T, CC>(&h[(t * block + i) * C], upp[t] + o + i * C, gsp[t] + o + i * C,
+                                        st + t * 2 * C, &gv[i * C], gyp + t * B * P + o + i * C, red1, red1 + C, C,
+                                        T(1 / tau), T(v_th), T(v_leak), T(scale));
+          }
         }
-      }
+    });
   });
   T* r = red.data_ptr<T>();  // [T][2][C]
   for (int64_t i = 0; i < Tn * 2 * C; ++i) {
@@ -264,23 +308,58 @@ void bn_pool_backward_impl(const at::Tensor& z, const at::Tensor& gy, const at::
   const T *zp = z.data_ptr<T>(), *gyp = gy.data_ptr<T>();
   T* gzp = gz.data_ptr<T>();
   at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
-    for (int64_t b = b0; b < b1; ++b)
-      for (int64_t py = 0; py < Ho; ++py) {
-        const int64_t o0 = (b * H + py * K) * W * C, o1 = o0 + (K - 1) * W * C;
-        bn_pool_backward_row<T, K>(zp + o0, zp + o1, gyp + (b * Ho + py) * Wo * C, gzp + o0, gzp + o1, sgn.data(),
-                                   st, gmean.data(), k.data(), scale.data(), Wo, C);
-      }
+    with_channels(C, [&](auto cc) {
+      for (int64_t b = b0; b < b1; ++b)
+        for (int64_t py = 0; py < Ho; ++py) {
+          const int64_t o0 = (b * H + py * K) * W * C, o1 = o0 + (K - 1) * W * C;
+          bn_pool_backward_row<T, K, decltype(cc)::value>(zp + o0, zp + o1, gyp + (b * Ho + py) * Wo * C, gzp + o0,
+                                                          gzp + o1, sgn.data(), st, gmean.data(), k.data(),
+                                                          scale.data(), Wo, C);
+        }
+    });
   });
 }
 
-// z arguments are [B, C, H, W] channels-last, or [B, C] for K = 1 (viewed as [B, C, 1, 1]).
-at::Tensor as_bhwc(const at::Tensor& z) {
-  TORCH_CHECK(z.dim() == 2 ? z.is_contiguous() : z.is_contiguous(at::MemoryFormat::ChannelsLast),
-              "pedsnn_fused: z must be channels-last");
-  return z.dim() == 2 ? z.view({z.size(0), z.size(1), 1, 1}) : z;
+// The first layer's backward for one timestep, conv included: recomputes z (conv1_rows), runs
+// bn_pool_backward_row on it and turns dL/dz into the weight gradient right away, two image rows
+// at a time; dL/dz is never written out. -> g_w9 [9][C] (per batch row partials, added in order).
+template <typename T>
+void conv1_bn_pool_backward_impl(const at::Tensor& x, const std::vector<T>& w9, const at::Tensor& gy,
+                                 const at::Tensor& gamma, const at::Tensor& stats, const at::Tensor& red, double eps,
+                                 double count, double* g_w9) {
+  const int64_t B = x.size(0), H = x.size(2), W = x.size(3), C = gamma.numel(), Ho = H / 2, Wo = W / 2;
+  const T *g = gamma.data_ptr<T>(), *st = stats.data_ptr<T>(), *r = red.data_ptr<T>();
+  const T n = T(count);
+  const std::vector<T> sgn = signs<T>(gamma);
+  std::vector<T> gmean(C), k(C), scale(C);
+  for (int64_t c = 0; c < C; ++c) {  // as bn_pool_backward_impl
+    T invstd = T(1) / std::sqrt(st[C + c] + T(eps));
+    gmean[c] = r[c] / n;
+    k[c] = r[C + c] * invstd * invstd / n;
+    scale[c] = invstd * g[c];
+  }
+  const T *xp = x.data_ptr<T>(), *gyp = gy.data_ptr<T>();
+  std::vector<double> part(B * 9 * C, 0.0);
+  at::parallel_for(0, B, grain(H * W * C), [&](int64_t b0, int64_t b1) {
+    std::vector<T> p((H + 2) * (W + 2), T(0)), z(2 * W * C), gz(2 * W * C), acc(9 * C);
+    for (int64_t b = b0; b < b1; ++b) {
+      pad_frame(xp + b * H * W, p.data(), H, W);
+      double* pb = &part[b * 9 * C];
+      for (int64_t py = 0; py < Ho; ++py) {
+        conv1_rows<T>(p.data(), w9.data(), z.data(), 2 * py, 2, W);
+        bn_pool_backward_row<T, 2, C1>(z.data(), z.data() + W * C, gyp + (b * Ho + py) * Wo * C, gz.data(),
+                                   gz.data() + W * C, sgn.data(), st, gmean.data(), k.data(), scale.data(), Wo, C);
+        std::fill(acc.begin(), acc.end(), T(0));  // in T over two rows, then into double
+        conv1_rows_wgrad<T>(p.data(), gz.data(), acc.data(), 2 * py, 2, W);
+        for (int64_t i = 0; i < 9 * C; ++i) pb[i] += double(acc[i]);
+      }
+    }
+  });
+  for (int64_t b = 0; b < B; ++b)
+    for (int64_t i = 0; i < 9 * C; ++i) g_w9[i] += part[b * 9 * C + i];
 }
 
-// Adds to sums [2, C] (double); fills u (the chunk's pooled z, contiguous) in place.
+// Adds to sums [2, C] (double); fills u (the pooled z, contiguous) in place.
 void pool_stats(at::Tensor z, at::Tensor gamma, at::Tensor shift, int64_t K, at::Tensor u, at::Tensor sums) {
   z = as_bhwc(z);
   TORCH_CHECK(shift.scalar_type() == at::kDouble && sums.scalar_type() == at::kDouble && sums.is_contiguous());
@@ -288,6 +367,33 @@ void pool_stats(at::Tensor z, at::Tensor gamma, at::Tensor shift, int64_t K, at:
     if (K == 2) pool_stats_impl<scalar_t, 2>(z, gamma, shift.data_ptr<double>(), u, sums.data_ptr<double>());
     else pool_stats_impl<scalar_t, 1>(z, gamma, shift.data_ptr<double>(), u, sums.data_ptr<double>());
   });
+}
+
+// The first layer (one input channel): conv + pooling + sums; fills shift [C] (double) and u.
+void conv1_pool_stats(at::Tensor x, at::Tensor weight, at::Tensor gamma, at::Tensor shift, at::Tensor u,
+                      at::Tensor sums) {
+  check_conv1(x, weight, gamma);
+  TORCH_CHECK(shift.scalar_type() == at::kDouble && sums.scalar_type() == at::kDouble && sums.is_contiguous());
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "conv1_pool_stats", [&] {
+    conv1_pool_stats_impl<scalar_t>(x, taps_major<scalar_t>(weight), gamma, shift.data_ptr<double>(), u,
+                                    sums.data_ptr<double>());
+  });
+}
+
+// The first layer's backward for one timestep -> dL/dweight [C, 1, 3, 3] (the input needs no grad).
+at::Tensor conv1_bn_pool_backward(at::Tensor x, at::Tensor weight, at::Tensor gy, at::Tensor gamma, at::Tensor stats,
+                                  at::Tensor red, double eps, double n) {
+  check_conv1(x, weight, gamma);
+  const int64_t C = gamma.numel();
+  std::vector<double> g9(9 * C, 0.0);
+  auto g_w = at::empty({C, 1, 3, 3}, weight.options().memory_format(at::MemoryFormat::Contiguous));
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "conv1_bn_pool_backward", [&] {
+    conv1_bn_pool_backward_impl<scalar_t>(x, taps_major<scalar_t>(weight), gy, gamma, stats, red, eps, n, g9.data());
+    scalar_t* gp = g_w.data_ptr<scalar_t>();
+    for (int64_t c = 0; c < C; ++c)
+      for (int k = 0; k < 9; ++k) gp[c * 9 + k] = scalar_t(g9[k * C + c]);
+  });
+  return g_w;
 }
 
 // -> stats [2, C] (mean, biased variance); fills v, s (pooled size, contiguous) in place.
@@ -333,9 +439,14 @@ at::Tensor bn_pool_backward(at::Tensor z, at::Tensor gy, at::Tensor gamma, at::T
 }
 
 }  // namespace
+}  // namespace pedsnn
 
 TORCH_LIBRARY(pedsnn_fused, m) {
+  using namespace pedsnn;
+  m.def("conv1_channels", []() -> int64_t { return C1; });
   m.def("pool_stats", &pool_stats);
+  m.def("conv1_pool_stats", &conv1_pool_stats);
+  m.def("conv1_bn_pool_backward", &conv1_bn_pool_backward);
   m.def("bn_lif", &bn_lif);
   m.def("lif_backward", &lif_backward);
   m.def("bn_pool_backward", &bn_pool_backward);
