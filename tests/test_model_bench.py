@@ -27,4 +27,7 @@ def test_bench_train_and_stream_write_their_sections(tmp_path, capsys):
 
 def test_bench_stream_quick_shape():
     s = bench_stream(quick=True, n_frames=20)["stream"]
-    assert set(s) >= {"frames_per_s", "latency_ms_p50", "latency_ms_p99", "threads"}
+    assert set(s) >= {"frames_per_s", "latency_ms_p50", "latency_ms_p99", "threads", "spike_rates"}
+    assert s["frames"] == 20 and len(s["frames_per_s_rounds"]) == 5
+    assert s["baseline_torch_path_frames_per_s"] > 0
+    assert s["ratio"] == pytest.approx(s["frames_per_s"] / s["baseline_torch_path_frames_per_s"], rel=1e-2)

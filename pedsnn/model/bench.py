@@ -9,7 +9,7 @@ absolute difference between the two paths in logits, parameter gradients and BN 
 (train and eval mode, a small batch).
 
 stream: `StreamingPredictor.push` one frame at a time on one thread, after the window is full:
-frames/s over all timed pushes and the per-push latency percentiles.
+frames/s and the per-push latency percentiles, beside the same predictor on the pure-PyTorch path.
 """
 
 import copy
@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from ..allocator import keep_freed_memory
-from . import convsnn
+from . import convsnn, fused
 from .convsnn import ConvSNN
 from .stream import StreamingPredictor
 
@@ -151,7 +151,8 @@ def bench_stream(device="cpu", quick=False, n_frames=None, model=None, frames=No
     """`model` (default: the seeded random initialisation) and `frames` (uint8 [N, 64, 64], default:
     moving_blob_frames; `source` names them in the result) can be given: the event-driven layers'
     cost follows the spike rates, which are reported. The timed frames are replayed in `rounds`
-    parts; frames_per_s is the median part's rate (the host's noise hits single parts)."""
+    parts, alternating with the baseline (the same predictor on the pure-PyTorch path, the C++
+    kernels off); frames_per_s is the median part's rate (the host's noise hits single parts)."""
     device = torch.device(device)
     old_threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -164,41 +165,54 @@ def bench_stream(device="cpu", quick=False, n_frames=None, model=None, frames=No
         if len(frames) < T + 20 + rounds:
             raise ValueError(f"bench_stream needs at least {T + 20 + rounds} frames, got {len(frames)}")
         n = len(frames) - T - 20
-        sp = StreamingPredictor(model, T=T)
-        for f in frames[: T + 20]:  # fill the window and warm up
-            sp.push(f)
-        lat, per_round = [], []
+        fast, base = StreamingPredictor(model, T=T), StreamingPredictor(model, T=T)
+        with fused.disabled():
+            _replay(base, frames[: T + 20])  # fill the windows and warm up
+        _replay(fast, frames[: T + 20])
+        lat, rates_fast, rates_base = [], [], []
         for chunk in np.array_split(frames[T + 20:], rounds):
-            t_start = time.perf_counter()
-            for f in chunk:
-                t0 = time.perf_counter()
-                sp.push(f)  # returns a Python float: on CUDA that synchronises
-                lat.append(time.perf_counter() - t0)
-            per_round.append(len(chunk) / (time.perf_counter() - t_start))
+            rates_fast.append(len(chunk) / sum(_replay(fast, chunk, lat)))
+            with fused.disabled():
+                rates_base.append(len(chunk) / sum(_replay(base, chunk)))
         with torch.no_grad():
             clips = torch.from_numpy(frames[T + 20:]).to(device).float().div(255)
             clips = clips[: len(clips) // T * T].view(-1, T, 1, 64, 64)
-            rates = model.spike_rates(clips)
+            spike_rates = model.spike_rates(clips)
     finally:
         torch.set_num_threads(old_threads)
     lat = np.array(lat) * 1e3
+    fps, base_fps = statistics.median(rates_fast), statistics.median(rates_base)
     return {
         "stream": {
-            "frames_per_s": round(statistics.median(per_round), 1),
-            "frames_per_s_rounds": [round(r, 1) for r in per_round],
+            "frames_per_s": round(fps, 1),
+            "frames_per_s_rounds": [round(r, 1) for r in rates_fast],
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 3),
             "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
+            "baseline_torch_path_frames_per_s": round(base_fps, 1),
+            "ratio": round(fps / base_fps, 3),
             "threads": 1,
             "T": T,
             "device": str(device),
             "frames": n,
             "model": "trained" if trained else "random init (seed 0)",
             "frames_source": source or "moving_blob_frames",
-            "spike_rates": {k: round(v, 4) for k, v in rates.items()},
+            "spike_rates": {k: round(v, 4) for k, v in spike_rates.items()},
             "event_driven_max_rate": convsnn.EVENT_DRIVEN_MAX_RATE,
             "load_average_1min": _load(),
         }
     }
+
+
+def _replay(sp, frames, latencies=None):
+    """Push frames one at a time; returns the per-push times (s), also appended to `latencies`."""
+    times = []
+    for f in frames:
+        t0 = time.perf_counter()
+        sp.push(f)  # returns a Python float: on CUDA that synchronises
+        times.append(time.perf_counter() - t0)
+    if latencies is not None:
+        latencies.extend(times)
+    return times
 
 
 def _load():

@@ -20,6 +20,7 @@ until the source changes). If that fails, `extension()` returns None and the mod
 the pure-PyTorch paths after one warning per process; PEDSNN_FUSED=0 selects them too.
 """
 
+import contextlib
 import os
 import warnings
 from pathlib import Path
@@ -59,6 +60,17 @@ def extension():
         warnings.warn(f"pedsnn: C++ kernels unavailable ({type(e).__name__}: {str(e).strip()[:200]}); "
                       "using the pure-PyTorch fast path", RuntimeWarning, stacklevel=2)
     return _ext
+
+
+@contextlib.contextmanager
+def disabled():
+    """The pure-PyTorch paths inside the block (the benchmarks' baseline)."""
+    global ENABLED
+    old, ENABLED = ENABLED, False
+    try:
+        yield
+    finally:
+        ENABLED = old
 
 
 def usable(x):
