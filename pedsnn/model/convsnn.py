@@ -118,10 +118,9 @@ class ConvSNN(nn.Module):
         return self.forward_eval(x, spikes=spikes)
 
     def _forward_train(self, x, spikes=None, update_stats=True):
-        # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it; so does
-        # a clip that needs a gradient, which the C++ first layer does not compute)
+        # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it)
         bns = (self.bn1, self.bn2, self.bn3, self.bn_fc)
-        if fused.usable(x) and x.shape[0] > 1 and not x.requires_grad and all(bn.training for bn in bns):
+        if fused.usable(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
             return self._forward_train_fused(x, spikes, update_stats)
         B, T = x.shape[:2]
         lif = self.lif_params()

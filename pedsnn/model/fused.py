@@ -85,7 +85,7 @@ class LIFLayer(torch.autograd.Function):
     K = 2 (conv layer): xs = the layer's T inputs [B, C_in, H, W] channels-last, z_t = conv3x3(x_t,
     weight); s_t: [B, C, H/2, W/2] channels-last. For the first layer (one input channel, 16
     channels) the C++ kernel computes the conv itself and never writes z_t (the backward computes
-    it again with the same code, so the same bits and pooling positions); the clip gets no gradient.
+    it again with the same code, so the same bits and pooling positions).
     K = 1 (FC layer): xs = the T z_t [B, C] themselves; weight None. s_t: [B, C].
     Inputs and outputs are per-timestep tensors so that no [T*B, ...] copies are needed.
     Returns (stats, *s): the per-timestep batch statistics [T, 2, C] (mean, biased variance) for
@@ -101,7 +101,8 @@ class LIFLayer(torch.autograd.Function):
             ss = [torch.empty(shape, dtype=dtype, memory_format=torch.channels_last) for _ in range(T)]
         else:
             ss = [torch.empty_like(x) for x in xs]
-        conv1 = K == 2 and xs[0].shape[1] == 1 and C == ext.conv1_channels()
+        # (a clip that needs a gradient takes the general route: the first-layer kernel computes none)
+        conv1 = K == 2 and xs[0].shape[1] == 1 and C == ext.conv1_channels() and not ctx.needs_input_grad[9]
         n = B * xs[0][0, 0].numel() if K == 2 else B  # values per channel in one timestep's z_t
         u = [torch.empty(ss[0].numel(), dtype=dtype) for _ in range(T)]  # pooled z, for the backward
         v = torch.empty(ss[0].numel(), dtype=dtype)
