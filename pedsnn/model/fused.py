@@ -45,15 +45,22 @@ def extension():
         from torch.utils.cpp_extension import load
 
         # vector ISA as torch's own CPU kernels use here; the build dir is named after it, so a cached
-        # build is never loaded on a CPU without those instructions. OpenMP: at::parallel_for's
-        # threads (without it the kernels run on one thread)
+        # build is never loaded on a CPU without those instructions
         cap = torch.backends.cpu.get_cpu_capability()
         isa = ISA_FLAGS.get(cap, [])
-        # registers torch.ops.pedsnn_fused (TORCH_LIBRARY, no pybind11: seconds to compile)
-        # no FMA contraction: the backward recomputes forward values and must get the same bits
-        load(name=f"pedsnn_fused_{cap.lower() if isa else 'generic'}", sources=[str(p) for p in SOURCES],
-             extra_cflags=["-O3", "-ffp-contract=off", "-fopenmp", *isa], extra_ldflags=["-fopenmp"],
-             is_python_module=False, verbose=False)
+        name = f"pedsnn_fused_{cap.lower() if isa else 'generic'}"
+        # OpenMP gives at::parallel_for its threads; a compiler without it (Apple's clang) builds the
+        # kernels single-threaded. No FMA contraction: the backward recomputes forward values and
+        # must get the same bits. TORCH_LIBRARY, no pybind11: seconds to compile.
+        for omp in (["-fopenmp"], []):
+            try:
+                load(name=name if omp else f"{name}_serial", sources=[str(p) for p in SOURCES],
+                     extra_cflags=["-O3", "-ffp-contract=off", *omp, *isa], extra_ldflags=omp,
+                     is_python_module=False, verbose=False)
+                break
+            except Exception:
+                if not omp:
+                    raise
         _ext = torch.ops.pedsnn_fused
     except Exception as e:  # no compiler, no ninja, missing source: the torch path does the same maths
         _failed = True
