@@ -100,7 +100,8 @@ def bench_train(device="cpu", quick=False, threads=2, steps=None):
         fast.fast = True
         runs = {}
         for name, m in (("reference", ref), ("fast", fast)):
-            opt = torch.optim.AdamW(m.parameters(), lr=5e-3, betas=(0.9, 0.999), eps=1e-8, weight_decay=1e-4)
+            opt = torch.optim.AdamW(m.parameters(), lr=5e-3, betas=(0.9, 0.999), eps=1e-8, weight_decay=1e-4,
+                                    fused=True)  # as pedsnn train
             runs[name] = (m, opt, m.forward_reference if name == "reference" else m.forward, [])
         warmup, timed = (1, 2) if quick else (2, steps or 8)
         for i in range(warmup + timed):

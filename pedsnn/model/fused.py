@@ -112,20 +112,18 @@ class LIFLayer(torch.autograd.Function):
         conv1 = K == 2 and xs[0].shape[1] == 1 and C == ext.conv1_channels() and not ctx.needs_input_grad[9]
         n = B * xs[0][0, 0].numel() if K == 2 else B  # values per channel in one timestep's z_t
         u = [torch.empty(ss[0].numel(), dtype=dtype) for _ in range(T)]  # pooled z, for the backward
-        v = torch.empty(ss[0].numel(), dtype=dtype)
-        zs, stats = [], []
+        sums = torch.zeros(T, 2, C, dtype=torch.float64)  # per t: shifted sums of z and z^2 per channel
+        shifts = torch.empty(T, C, dtype=torch.float64)
+        zs = []
         for t, x in enumerate(xs):
-            sums = torch.zeros(2, C, dtype=torch.float64)
             if conv1:
-                shift = torch.empty(C, dtype=torch.float64)
-                ext.conv1_pool_stats(x, weight, gamma, shift, u[t], sums)
+                ext.conv1_pool_stats(x, weight, gamma, shifts[t], u[t], sums[t])
             else:
                 z = F.conv2d(x, weight, padding=1) if K == 2 else x
-                shift = (z[0, :, 0, 0] if K == 2 else z[0]).double()  # see csrc/train.cpp pool_stats_impl
-                ext.pool_stats(z, gamma, shift, K, u[t], sums)
+                shifts[t] = z[0, :, 0, 0] if K == 2 else z[0]  # see csrc/train.cpp pool_stats_impl
+                ext.pool_stats(z, gamma, shifts[t], K, u[t], sums[t])
                 zs.append(z)
-            stats.append(ext.bn_lif(u[t], sums, shift, n, gamma, beta, eps, v, ss[t], t == 0, tau, v_th, v_leak))
-        stats = torch.stack(stats)
+        stats = ext.bn_lif(u, sums, shifts, n, gamma, beta, eps, ss, tau, v_th, v_leak)
         ctx.save_for_backward(weight, gamma, beta, stats, *u, *zs, *(xs if K == 2 else ()))
         ctx.consts = (T, K, eps, tau, v_th, v_leak, scale, conv1, n)
         ctx.s_shape = ss[0].shape

@@ -210,30 +210,36 @@ void bn_affine(const T* st, const T* g, const T* be, double eps, int64_t C, T* a
   }
 }
 
-// Forward, pass 2 on a whole timestep: batch statistics from the sums of n values per channel, then
-// BN + LIF. Writes stats [2][C] (mean, biased variance), s (spikes) and v (membrane after reset).
+// Forward, pass 2 on all T: each timestep's batch statistics from its sums of n values per channel,
+// then BN + LIF, in blocks of pixels with all T per block so that the membranes stay in cache.
+// sums [T][2][C], shifts [T][C]; writes stats [T][2][C] (mean, biased variance) and the T spikes.
 template <typename T>
-void bn_lif_impl(const at::Tensor& u, const double* sums, const double* shift, double n, const at::Tensor& gamma,
-                 const at::Tensor& beta, double eps, const at::Tensor& v, const at::Tensor& s,
-                 const at::Tensor& stats, bool first, double tau, double v_th, double v_leak) {
-  const int64_t C = gamma.numel(), npix = u.numel() / C;
+void bn_lif_impl(const std::vector<at::Tensor>& us, const double* sums, const double* shifts, double n,
+                 const at::Tensor& gamma, const at::Tensor& beta, double eps, const std::vector<at::Tensor>& ss,
+                 const at::Tensor& stats, double tau, double v_th, double v_leak) {
+  const int64_t Tn = us.size(), C = gamma.numel(), npix = us[0].numel() / C;
   T* st = stats.data_ptr<T>();
-  for (int64_t c = 0; c < C; ++c) {
-    double dm = sums[c] / n;
-    st[c] = T(shift[c] + dm);
-    st[C + c] = T(std::max(0.0, sums[C + c] / n - dm * dm));
+  std::vector<T> a(Tn * C), off(Tn * C);
+  for (int64_t t = 0; t < Tn; ++t) {
+    for (int64_t c = 0; c < C; ++c) {
+      double dm = sums[t * 2 * C + c] / n;
+      st[t * 2 * C + c] = T(shifts[t * C + c] + dm);
+      st[t * 2 * C + C + c] = T(std::max(0.0, sums[t * 2 * C + C + c] / n - dm * dm));
+    }
+    bn_affine(st + t * 2 * C, gamma.data_ptr<T>(), beta.data_ptr<T>(), eps, C, &a[t * C], &off[t * C]);
   }
-  std::vector<T> a(C), off(C);
-  bn_affine(st, gamma.data_ptr<T>(), beta.data_ptr<T>(), eps, C, a.data(), off.data());
-  const T* up = u.data_ptr<T>();
-  T *vp = v.data_ptr<T>(), *sp = s.data_ptr<T>();
-  const int64_t rows = 64;  // pixels per task unit
-  at::parallel_for(0, (npix + rows - 1) / rows, grain(rows * C), [&](int64_t i0, int64_t i1) {
-    std::vector<T> h(rows * C);  // not kept: the backward recomputes it
+  std::vector<const T*> up;
+  std::vector<T*> sp;
+  for (int64_t t = 0; t < Tn; ++t) up.push_back(us[t].data_ptr<T>()), sp.push_back(ss[t].data_ptr<T>());
+  const int64_t rows = std::max<int64_t>(1, 1024 / C);  // pixels per block
+  at::parallel_for(0, (npix + rows - 1) / rows, grain(Tn * rows * C), [&](int64_t i0, int64_t i1) {
+    std::vector<T> v(rows * C), h(rows * C);  // h not kept: the backward recomputes it
     with_channels(C, [&](auto cc) {
       for (int64_t p = i0 * rows; p < std::min(npix, i1 * rows); p += rows)
-        bn_lif_pixels<T, decltype(cc)::value>(up + p * C, vp + p * C, h.data(), sp + p * C, a.data(), off.data(),
-                                              std::min(rows, npix - p), C, first, T(1 / tau), T(v_th), T(v_leak));
+        for (int64_t t = 0; t < Tn; ++t)
+          bn_lif_pixels<T, decltype(cc)::value>(up[t] + p * C, v.data(), h.data(), sp[t] + p * C, &a[t * C],
+                                                &off[t * C], std::min(rows, npix - p), C, t == 0, T(1 / tau),
+                                                T(v_th), T(v_leak));
     });
   });
 }
@@ -396,13 +402,22 @@ at::Tensor conv1_bn_pool_backward(at::Tensor x, at::Tensor weight, at::Tensor gy
   return g_w;
 }
 
-// -> stats [2, C] (mean, biased variance); fills v, s (pooled size, contiguous) in place.
-at::Tensor bn_lif(at::Tensor u, at::Tensor sums, at::Tensor shift, double n, at::Tensor gamma, at::Tensor beta,
-                  double eps, at::Tensor v, at::Tensor s, bool first, double tau, double v_th, double v_leak) {
-  auto stats = at::empty({2, gamma.numel()}, u.options());
-  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "bn_lif", [&] {
-    bn_lif_impl<scalar_t>(u, sums.data_ptr<double>(), shift.data_ptr<double>(), n, gamma, beta, eps, v, s, stats,
-                          first, tau, v_th, v_leak);
+// us: the T pooled z (contiguous), sums [T, 2, C], shifts [T, C] (double) -> stats [T, 2, C] (mean,
+// biased variance); fills the T spike tensors ss (pooled size) in place.
+at::Tensor bn_lif(std::vector<at::Tensor> us, at::Tensor sums, at::Tensor shifts, double n, at::Tensor gamma,
+                  at::Tensor beta, double eps, std::vector<at::Tensor> ss, double tau, double v_th, double v_leak) {
+  const int64_t T = us.size();
+  TORCH_CHECK(T > 0 && int64_t(ss.size()) == T && sums.scalar_type() == at::kDouble && sums.is_contiguous() &&
+              shifts.scalar_type() == at::kDouble && shifts.is_contiguous() && sums.numel() == T * 2 * gamma.numel(),
+              "pedsnn_fused: bn_lif arguments");
+  for (const auto* list : {&us, &ss})
+    for (const auto& x : *list)
+      TORCH_CHECK(x.numel() == us[0].numel() && (x.is_contiguous() || x.is_contiguous(at::MemoryFormat::ChannelsLast)),
+                  "pedsnn_fused: bn_lif layout");
+  auto stats = at::empty({T, 2, gamma.numel()}, us[0].options());
+  AT_DISPATCH_FLOATING_TYPES(us[0].scalar_type(), "bn_lif", [&] {
+    bn_lif_impl<scalar_t>(us, sums.data_ptr<double>(), shifts.data_ptr<double>(), n, gamma, beta, eps, ss, stats, tau,
+                          v_th, v_leak);
   });
   return stats;
 }
