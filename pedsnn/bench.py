@@ -46,20 +46,18 @@ def _stream_inputs(args):
     """model / frames for bench_stream from --checkpoint / --source (None: its defaults)."""
     import numpy as np
 
-    from .errors import PedsnnError
+    from .model.bench import STREAM_FRAMES, STREAM_WARMUP
     from .predict import load_checkpoint_model, open_sequences
 
     out = {}
     if args.checkpoint:
         out["model"], _ = load_checkpoint_model(args.checkpoint)
     if args.source:
-        frames = []
+        frames = []  # as many as the benchmark replays (it checks there are enough)
         for _, seq in open_sequences(args.source):
             frames += [f for _, _, f in seq]
-            if len(frames) >= (args.frames or 600) + 40:
+            if len(frames) >= (args.frames or STREAM_FRAMES) + STREAM_WARMUP:
                 break
-        if len(frames) < 40:
-            raise PedsnnError(f"{args.source}: {len(frames)} DVS frames; the stream benchmark needs at least 40")
-        out["frames"] = np.stack(frames)
+        out["frames"] = np.stack(frames) if frames else np.zeros((0, 64, 64), np.uint8)
         out["source"] = str(args.source)
     return out

@@ -96,7 +96,7 @@ def test_inference_equals_reference_in_float64(max_rate, backend, monkeypatch):
 def spike_rates_reference(model, x):
     spikes = {}
     model.forward_reference(x, spikes=spikes)
-    return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
+    return convsnn.mean_rates(spikes)
 
 
 def test_a_clip_that_needs_a_gradient_gets_the_reference_gradient(backend):

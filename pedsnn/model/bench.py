@@ -22,11 +22,13 @@ import torch
 import torch.nn.functional as F
 
 from ..allocator import keep_freed_memory
+from ..errors import PedsnnError
 from . import convsnn, fused
 from .convsnn import ConvSNN
 from .stream import StreamingPredictor
 
 BATCH, T, PAPER_EPOCH_CLIPS = 32, 9, 55_710
+STREAM_FRAMES, STREAM_WARMUP = 600, T + 20  # stream: frames timed by default, frames pushed before
 
 
 def dvs_like_clips(batch, T, generator, dtype=torch.float32):
@@ -161,22 +163,23 @@ def bench_stream(device="cpu", quick=False, n_frames=None, model=None, frames=No
         torch.manual_seed(0)
         trained = model is not None
         model = (model or ConvSNN()).to(device).eval()
-        n = n_frames or (60 if quick else 600)
-        frames = moving_blob_frames(T + 20 + n) if frames is None else np.asarray(frames)[:T + 20 + n]
-        if len(frames) < T + 20 + rounds:
-            raise ValueError(f"bench_stream needs at least {T + 20 + rounds} frames, got {len(frames)}")
-        n = len(frames) - T - 20
+        n = n_frames or (60 if quick else STREAM_FRAMES)
+        frames = moving_blob_frames(STREAM_WARMUP + n) if frames is None else np.asarray(frames)[:STREAM_WARMUP + n]
+        if len(frames) < STREAM_WARMUP + rounds:
+            raise PedsnnError(f"{source or 'frames'}: {len(frames)} DVS frames; the stream benchmark needs at "
+                              f"least {STREAM_WARMUP + rounds}")
+        n = len(frames) - STREAM_WARMUP
         fast, base = StreamingPredictor(model, T=T), StreamingPredictor(model, T=T)
         with fused.disabled():
-            _replay(base, frames[: T + 20])  # fill the windows and warm up
-        _replay(fast, frames[: T + 20])
+            _replay(base, frames[:STREAM_WARMUP])  # fill the windows and warm up
+        _replay(fast, frames[:STREAM_WARMUP])
         lat, rates_fast, rates_base = [], [], []
-        for chunk in np.array_split(frames[T + 20:], rounds):
+        for chunk in np.array_split(frames[STREAM_WARMUP:], rounds):
             rates_fast.append(len(chunk) / sum(_replay(fast, chunk, lat)))
             with fused.disabled():
                 rates_base.append(len(chunk) / sum(_replay(base, chunk)))
         with torch.no_grad():
-            clips = torch.from_numpy(frames[T + 20:]).to(device).float().div(255)
+            clips = torch.from_numpy(frames[STREAM_WARMUP:]).to(device).float().div(255)
             clips = clips[: len(clips) // T * T].view(-1, T, 1, 64, 64)
             spike_rates = model.spike_rates(clips)
     finally:

@@ -268,7 +268,12 @@ class ConvSNN(nn.Module):
         check_input(x)
         spikes = {}
         self.forward_fast(x, spikes=spikes, update_stats=False)
-        return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
+        return mean_rates(spikes)
+
+
+def mean_rates(spikes):
+    """{layer: mean spikes per neuron and timestep} of recorded spikes {layer: [tensors]}."""
+    return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
 
 
 def check_input(x):
