@@ -44,6 +44,7 @@ class Config:
     v_leak: float = 0.0
     surrogate_scale: float = 0.3
     fast: bool = True  # fused training path (identical results to the reference loop)
+    pool: str = "max"  # max (the paper's) | avg (exportable to NIR, which has no max pooling)
     # optimisation
     epochs: int = 15
     batch_size: int = 32
@@ -66,7 +67,7 @@ class Config:
     max_train_clips: int | None = None  # subsample the training split per epoch (quick runs)
 
 
-CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"), "device": None}
+CHOICES = {"protocol": ("grouped", "paper"), "pool": ("max", "avg"), "jaad_split": ("protocol", "official"), "device": None}
 
 
 def field_types():

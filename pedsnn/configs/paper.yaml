@@ -25,6 +25,7 @@ v_th: 0.5
 v_leak: 0.0
 surrogate_scale: 0.3
 fast: true
+pool: max
 epochs: 15
 batch_size: 32
 lr: 0.005

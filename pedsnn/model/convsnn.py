@@ -36,6 +36,7 @@ from . import fused
 from .lif import lif_sequence, lif_step, lif_step_fused
 
 N_PARAMS = 1_073_266
+POOLS = ("max", "avg")
 CHANNELS = (1, 16, 32, 64)
 LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
 CL = torch.channels_last
@@ -50,8 +51,11 @@ class ConvSNN(nn.Module):
     the convs have no bias at all), so biases start at zero.
     """
 
-    def __init__(self, tau=2.0, v_th=0.5, v_leak=0.0, surrogate_scale=0.3, fast=True):
+    def __init__(self, tau=2.0, v_th=0.5, v_leak=0.0, surrogate_scale=0.3, fast=True, pool="max"):
         super().__init__()
+        if pool not in POOLS:
+            raise ValueError(f"ConvSNN pool must be one of {', '.join(POOLS)}, got {pool!r}")
+        self.pool = pool  # max: the paper's; avg: exportable to NIR (docs/model.md)
         self.tau, self.v_th, self.v_leak = float(tau), float(v_th), float(v_leak)
         self.surrogate_scale = float(surrogate_scale)
         self.fast = bool(fast)
@@ -69,8 +73,9 @@ class ConvSNN(nn.Module):
 
     @classmethod
     def from_config(cls, cfg):
-        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, fast)."""
-        return cls(tau=cfg.tau, v_th=cfg.v_th, v_leak=cfg.v_leak, surrogate_scale=cfg.surrogate_scale, fast=cfg.fast)
+        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, fast, pool)."""
+        return cls(tau=cfg.tau, v_th=cfg.v_th, v_leak=cfg.v_leak, surrogate_scale=cfg.surrogate_scale, fast=cfg.fast,
+                   pool=cfg.pool)
 
     def reset_parameters(self):
         for conv, _ in self.blocks():
@@ -83,6 +88,19 @@ class ConvSNN(nn.Module):
 
     def blocks(self):
         return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
+
+    def pool2d(self, z, k=2):
+        """The model's k x k pooling (max or average), stride k."""
+        return F.max_pool2d(z, k) if self.pool == "max" else F.avg_pool2d(z, k)
+
+    def kernels(self, x):
+        """Whether the C++ kernels (fused.py) apply to x. They do max pooling only: an avg-pool model
+        takes the pure-PyTorch paths (same maths)."""
+        return self.pool == "max" and fused.usable(x)
+
+    def _inference(self, x):
+        """Whether the C++ inference kernels (no backward) apply: kernels usable on x, autograd off."""
+        return self.kernels(x) and not torch.is_grad_enabled()
 
     def lif_params(self):
         return dict(tau=self.tau, v_th=self.v_th, v_leak=self.v_leak, surrogate_scale=self.surrogate_scale)
@@ -102,7 +120,7 @@ class ConvSNN(nn.Module):
         for t in range(T):
             s = x[:, t]
             for k, (conv, bn) in enumerate(self.blocks()):
-                s, v[k] = lif_step(v[k], F.max_pool2d(bn(conv(s)), 2), **self.lif_params())
+                s, v[k] = lif_step(v[k], self.pool2d(bn(conv(s))), **self.lif_params())
                 _record(spikes, LAYERS[k], [s])
             s, v[3] = lif_step(v[3], self.bn_fc(self.fc1(s.flatten(1))), **self.lif_params())
             _record(spikes, LAYERS[3], [s])
@@ -120,7 +138,7 @@ class ConvSNN(nn.Module):
     def _forward_train(self, x, spikes=None, update_stats=True):
         # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it)
         bns = (self.bn1, self.bn2, self.bn3, self.bn_fc)
-        if fused.usable(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
+        if self.kernels(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
             return self._forward_train_fused(x, spikes, update_stats)
         B, T = x.shape[:2]
         lif = self.lif_params()
@@ -128,7 +146,7 @@ class ConvSNN(nn.Module):
         for k, (conv, bn) in enumerate(self.blocks()):
             v, out = None, []
             for t in range(T):
-                s, v = lif_step_fused(conv_bn_pool(frames[t], conv, bn, update_stats), v, **lif)
+                s, v = lif_step_fused(conv_bn_pool(frames[t], conv, bn, update_stats, self.pool), v, **lif)
                 out.append(s)
             _record(spikes, LAYERS[k], out)
             frames = out
@@ -199,13 +217,13 @@ class ConvSNN(nn.Module):
 
     def layer1_currents(self, frames, params=None):
         """Input currents of the first LIF layer for independent frames [N, 1, 64, 64] (eval mode):
-        MaxPool2d(2)(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
+        pool2d(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
         params = params or self.eval_params()
-        if _inference(frames) and self.conv1.out_channels == fused.extension().conv1_channels():
+        if self._inference(frames) and self.conv1.out_channels == fused.extension().conv1_channels():
             return fused.extension().conv1_pool_eval(frames.contiguous(), *params["conv1"])
         with torch.autocast(frames.device.type, enabled=False):  # as _InputConv: the input stays exact
             z = _channels_last(F.conv2d(frames.contiguous(memory_format=CL), *params["conv1"], padding=1))
-            return _channels_last(F.max_pool2d(z, 2))
+            return _channels_last(self.pool2d(z))
 
     def forward_eval(self, x, spikes=None, params=None):
         """Eval-mode forward on all B*T frames at once (BN with running statistics), in chunks of
@@ -241,7 +259,7 @@ class ConvSNN(nn.Module):
         the spikes, csrc/infer.cpp); else dense."""
         w, b = params[name]
         events = params.get("events")
-        if events and _inference(s) and float(s.sum()) <= EVENT_DRIVEN_MAX_RATE * s.numel():
+        if events and self._inference(s) and float(s.sum()) <= EVENT_DRIVEN_MAX_RATE * s.numel():
             ext = fused.extension()
             if name == "fc1":  # channels-last spikes as (h, w, c) rows: the order of events["fc1"]
                 return ext.spike_linear(s.permute(0, 2, 3, 1).reshape(s.shape[0], -1), events[name], b)
@@ -251,13 +269,13 @@ class ConvSNN(nn.Module):
         return _f32(_channels_last(F.conv2d(s, w, b, padding=1)), s)
 
     def _pool_lif(self, z, T, K):
-        """Spikes of LIF over t, from v = 0, of MaxPool2d(K)(z) for time-major z [T*B, ...]: one C++
-        pass when no gradient is needed, else max pooling + lif_sequence."""
+        """Spikes of LIF over t, from v = 0, of pool2d(z, K) for time-major z [T*B, ...]: one C++
+        pass when no gradient is needed, else pooling + lif_sequence."""
         lif = self.lif_params()
-        if _inference(z):
+        if self._inference(z):
             return fused.extension().pool_lif(z, T, K, lif["tau"], lif["v_th"], lif["v_leak"])
         if K > 1:
-            z = _channels_last(F.max_pool2d(z, K))
+            z = _channels_last(self.pool2d(z, K))
         return lif_sequence(z.view(T, -1, *z.shape[1:]), **lif).view(z.shape)
 
     @torch.no_grad()
@@ -280,11 +298,6 @@ def check_input(x):
     if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != 1 or tuple(x.shape[3:]) != (64, 64):
         shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
         raise ValueError(f"ConvSNN expects x of shape [B, T, 1, 64, 64], got {shape}")
-
-
-def _inference(x):
-    """Whether the C++ inference kernels (no backward) apply: usable on x, and autograd off."""
-    return fused.usable(x) and not torch.is_grad_enabled()
 
 
 def _record(spikes, name, ss):
@@ -365,8 +378,9 @@ def _update_running(running_mean, running_var, mean, var_unbiased, m):
     running_var.copy_(m * var_unbiased + (1 - m) * running_var)
 
 
-def conv_bn_pool(s, conv, bn, update_stats=True):
+def conv_bn_pool(s, conv, bn, update_stats=True, pool="max"):
     """MaxPool2d(2)(bn(conv(s))) for one timestep's batch: channels-last, BN+pool as one node.
+    pool="avg": AvgPool2d(2)(bn(conv(s))) with plain torch ops (nn.BatchNorm's own call).
 
     Max pooling commutes with BN's per-channel affine map y = a z + b when a > 0, and becomes min
     pooling when a < 0 (a = gamma / std). Flipping the sign of the conv's output channels whose
@@ -374,6 +388,11 @@ def conv_bn_pool(s, conv, bn, update_stats=True):
     after pooling on a quarter of the values, and the pooled z are what the backward needs.
     Ties pick the first window position either way, as MaxPool2d on bn(z) does.
     """
+    if pool == "avg":
+        z = _InputConv.apply(s, conv.weight) if s.shape[1] == 1 else _f32(F.conv2d(s, conv.weight, padding=1), s)
+        rm, rv, use_batch, factor = _bn_call_args(bn, update_stats)
+        z = F.batch_norm(z, rm, rv, bn.weight, bn.bias, use_batch, factor, bn.eps)
+        return _channels_last(F.avg_pool2d(z, 2))
     sign = torch.where(bn.weight.detach() < 0, -1.0, 1.0).to(conv.weight.dtype)
     w = (conv.weight * sign.view(-1, 1, 1, 1)).contiguous(memory_format=CL)
     z = _InputConv.apply(s, w) if s.shape[1] == 1 else _f32(F.conv2d(s, w, padding=1), s)

@@ -1,0 +1,185 @@
+"""Export a trained Conv-SNN for other runtimes: ONNX (onnxruntime, TensorRT, ...) and NIR
+(neuromorphic hardware and SNN libraries; docs/model.md).
+
+Both exports are the eval-mode network (BN with running statistics, folded into the conv / linear
+weights and biases), one DVS frame per timestep, membranes from v = 0 at the start of a clip:
+
+- ONNX clip graph: x [B, T, 1, 64, 64] (frames / 255) -> logits [B, 2] (mean over t), T unrolled,
+  the batch axis dynamic.
+- ONNX step graph (streaming): (frame [B, 1, 64, 64], v1..v4) -> (logit [B, 2], v1'..v4'); T steps
+  from v = 0 give per-step logits whose mean is the clip's logits.
+- NIR graph: conv -> avg pool -> LIF (x3), flatten, affine -> LIF, affine; the readout (mean over
+  the T timesteps of the output node) is recorded in the graph's metadata. NIR has no max
+  pooling, so only models trained with `pool: avg` can be exported.
+
+LIF in NIR: tau dv/dt = (v_leak - v) + r I, fire when v > v_threshold, then v = v_reset. At
+timestep dt, with tau_nir = tau * dt, r = 1, v_reset = v_leak, the forward-Euler step is
+v <- v + (dt / tau_nir) (v_leak - v + I) = v + (-(v - v_leak) + I) / tau: pedsnn's update exactly.
+The one difference: NIR fires on v > v_th, pedsnn on v >= v_th, so a membrane exactly at the
+threshold spikes in pedsnn and not in NIR runtimes (a float tie; the tests keep clear of ties).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..atomic import atomic_path
+from ..errors import PedsnnError
+
+DT = 1e-4  # NIR timestep (seconds) the LIF time constants are given for
+FORMATS = ("onnx", "nir")
+STATE_SHAPES = ((16, 32, 32), (32, 16, 16), (64, 8, 8), (256,))  # v1..v4 of one clip
+
+
+@torch.no_grad()
+def folded_layers(model):
+    """{conv1, conv2, conv3, fc1, fc_out: (weight, bias)}: eval-mode BN folded in, plain layout."""
+    p = model.eval_params()
+    out = {k: (p[k][0].contiguous(), p[k][1].contiguous()) for k in ("conv1", "conv2", "conv3", "fc1")}
+    out["fc_out"] = (model.fc_out.weight.detach().clone(), model.fc_out.bias.detach().clone())
+    return out
+
+
+class EvalStep(nn.Module):
+    """One timestep of the eval-mode network: (frame, v1..v4) -> (logit, v1'..v4')."""
+
+    def __init__(self, model):
+        super().__init__()
+        for name, (w, b) in folded_layers(model).items():
+            self.register_buffer(f"{name}_w", w)
+            self.register_buffer(f"{name}_b", b)
+        self.tau, self.v_th, self.v_leak = model.tau, model.v_th, model.v_leak
+        self.pool = model.pool
+
+    def lif(self, v, i):
+        # lif.lif_step's update, written with plain ops
+        h = v + (-(v - self.v_leak) + i) / self.tau
+        s = (h >= self.v_th).to(h.dtype)
+        return s, h * (1 - s) + self.v_leak * s
+
+    def forward(self, frame, v1, v2, v3, v4):
+        pool = F.max_pool2d if self.pool == "max" else F.avg_pool2d
+        s, vs = frame, []
+        for k, v in enumerate((v1, v2, v3)):
+            name = f"conv{k + 1}"
+            z = pool(F.conv2d(s, getattr(self, f"{name}_w"), getattr(self, f"{name}_b"), padding=1), 2)
+            s, v = self.lif(v, z)
+            vs.append(v)
+        s, v = self.lif(v4, F.linear(s.flatten(1), self.fc1_w, self.fc1_b))
+        vs.append(v)
+        return (F.linear(s, self.fc_out_w, self.fc_out_b), *vs)
+
+
+class EvalClip(nn.Module):
+    """x [B, T, 1, 64, 64] -> logits [B, 2]: EvalStep unrolled over T from v = 0."""
+
+    def __init__(self, model, T):
+        super().__init__()
+        self.step, self.T = EvalStep(model), int(T)
+
+    def forward(self, x):
+        c = self.step.conv1_w
+        B = x.shape[0]
+        vs = [torch.zeros((B, *shape), dtype=c.dtype, device=c.device) for shape in STATE_SHAPES]
+        out = 0
+        for t in range(self.T):
+            logit, *vs = self.step(x[:, t], *vs)
+            out = out + logit
+        return out / self.T
+
+
+def export_onnx(model, path, T, streaming=False):
+    """Write the clip graph to `path`; with `streaming` also the step graph to `step_path(path)`.
+    Returns the written paths."""
+    clip = EvalClip(model.eval(), T).float().eval()
+    x = torch.zeros(2, T, 1, 64, 64)
+    _onnx_write(clip, (x,), path, ["clip"], ["logits"])
+    paths = [Path(path)]
+    if streaming:
+        vs = tuple(torch.zeros(2, *s) for s in STATE_SHAPES)
+        _onnx_write(clip.step, (x[:, 0], *vs), step_path(path), ["frame", "v1", "v2", "v3", "v4"],
+                    ["logit", "v1_out", "v2_out", "v3_out", "v4_out"])
+        paths.append(step_path(path))
+    return paths
+
+
+def step_path(path):
+    """model.onnx -> model.step.onnx"""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.step{path.suffix or '.onnx'}")
+
+
+def _onnx_write(module, args, path, inputs, outputs):
+    try:
+        import onnx  # noqa: F401  (the exporter needs it; a clear error if it is missing)
+    except ImportError:
+        raise PedsnnError("ONNX export needs the onnx package; run setup.sh (or pip install onnx onnxscript)") from None
+    batch = torch.export.Dim("batch")
+    with atomic_path(path) as tmp:
+        prog = torch.onnx.export(module, args, input_names=inputs, output_names=outputs, dynamo=True,
+                                 dynamic_shapes=tuple({0: batch} for _ in args), verbose=False)
+        prog.save(str(tmp))
+
+
+# ---------------------------------------------------------------- NIR
+
+
+def to_nir(model, T):
+    """The eval-mode avg-pool network as a nir.NIRGraph (see the module docstring)."""
+    import nir
+
+    if model.pool != "avg":
+        raise PedsnnError("NIR has no max pooling, so this max-pool model cannot be exported to NIR; "
+                          "train an exportable one with --pool avg")
+    p = {k: (w.cpu().numpy(), b.cpu().numpy()) for k, (w, b) in folded_layers(model.eval()).items()}
+    dtype = p["conv1"][0].dtype
+
+    def lif(shape):
+        full = lambda v: np.full(shape, v, dtype=dtype)  # noqa: E731
+        return nir.LIF(tau=full(model.tau * DT), r=full(1.0), v_leak=full(model.v_leak),
+                       v_threshold=full(model.v_th), v_reset=full(model.v_leak))
+
+    nodes, size = {"input": nir.Input(input_type={"input": np.array([1, 64, 64])})}, 64
+    for k in range(3):
+        w, b = p[f"conv{k + 1}"]
+        nodes[f"conv{k + 1}"] = nir.Conv2d(input_shape=(size, size), weight=w, stride=1, padding=1, dilation=1,
+                                           groups=1, bias=b)
+        nodes[f"pool{k + 1}"] = nir.AvgPool2d(kernel_size=np.array([2, 2]), stride=np.array([2, 2]),
+                                              padding=np.array([0, 0]))
+        size //= 2
+        nodes[f"lif{k + 1}"] = lif((w.shape[0], size, size))
+    nodes["flatten"] = nir.Flatten(input_type={"input": np.array([64, 8, 8])}, start_dim=0, end_dim=-1)
+    nodes["fc1"] = nir.Affine(weight=p["fc1"][0], bias=p["fc1"][1])
+    nodes["lif_fc"] = lif((256,))
+    nodes["fc_out"] = nir.Affine(weight=p["fc_out"][0], bias=p["fc_out"][1])
+    nodes["output"] = nir.Output(output_type={"output": np.array([2])})
+    order = list(nodes)
+    metadata = {"source": "pedsnn ConvSNN (avg pooling, BN folded)", "dt": DT, "T": int(T),
+                "input": "one DVS frame per timestep, shape [1, 64, 64], values frame / 255",
+                "readout": "logits = mean over the T timesteps of the output node; P(crossing) = softmax(logits)[1]",
+                "reset": "membranes start at 0 at the start of every clip of T frames",
+                "spike_condition": "pedsnn fires on v >= v_threshold, NIR on v > v_threshold (differs only on exact ties)"}
+    return nir.NIRGraph(nodes=nodes, edges=list(zip(order, order[1:])), metadata=metadata)
+
+
+def export_nir(model, path, T):
+    import nir
+
+    graph = to_nir(model, T)
+    with atomic_path(path) as tmp:
+        nir.write(str(tmp), graph)
+    return [Path(path)]
+
+
+def export(model, fmt, path, T, streaming=False):
+    """Export `model` as `fmt` (onnx | nir) to `path`; returns the written paths."""
+    if fmt == "onnx":
+        return export_onnx(model, path, T, streaming)
+    if fmt == "nir":
+        if streaming:
+            raise PedsnnError("--streaming is for ONNX; a NIR graph is already one timestep of the network")
+        return export_nir(model, path, T)
+    raise PedsnnError(f"export format must be one of {', '.join(FORMATS)}, got {fmt!r}")
