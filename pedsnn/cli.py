@@ -19,6 +19,7 @@ COMMANDS = {
     "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols -> report"),
     "bench": ("pedsnn.bench", "benchmarks (emulator, train, stream) -> JSON"),
     "predict": ("pedsnn.predict", "crossing probability per frame, e.g. streamed from a video"),
+    "export": ("pedsnn.export", "a trained model as ONNX or NIR (neuromorphic hardware)"),
 }
 
 

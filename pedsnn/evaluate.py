@@ -157,9 +157,10 @@ def evaluate_model(model, test_sets, cfg, progress=True):
     return splits
 
 
-def metrics_document(cfg, best_epoch, audit, splits):
-    """The metrics.json document (shape fixed by issue 2)."""
-    return {
+def metrics_document(cfg, best_epoch, audit, splits, energy=None):
+    """The metrics.json document (shape fixed by issue 2), plus the energy estimate block
+    (pedsnn.model.energy) under "energy" when given."""
+    doc = {
         "protocol": cfg.protocol,
         "best_epoch": best_epoch,
         "leakage": {k: float(audit[k]) for k in ("test_clips_from_train_sequences",
@@ -167,6 +168,9 @@ def metrics_document(cfg, best_epoch, audit, splits):
                                                  "test_clips_adjacent_to_train")},
         "splits": splits,
     }
+    if energy is not None:
+        doc["energy"] = energy
+    return doc
 
 
 def write_metrics(doc, path):
@@ -212,7 +216,9 @@ def evaluate(checkpoint, out_dir=None, overrides=None, progress=True):
     out_dir.mkdir(parents=True, exist_ok=True)
     prep = prepare(cfg, out_dir)
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
-    doc = metrics_document(cfg, best_epoch, prep.audit, splits)
+    from .model import energy
+
+    doc = metrics_document(cfg, best_epoch, prep.audit, splits, energy.estimate_on_test(model, prep.test, cfg))
     write_metrics(doc, out_dir / "metrics.json")
     from .report import plot_confusions, plot_split_bars
 

@@ -260,7 +260,9 @@ def finish(run_dir, prep, cfg, progress=True, log=print):
     model, _ = load_model(run_dir / "best.pt")
     model.to(torch.device(cfg.device))
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
-    doc = metrics_document(cfg, int(best["epoch"]), prep.audit, splits)
+    from .model import energy
+
+    doc = metrics_document(cfg, int(best["epoch"]), prep.audit, splits, energy.estimate_on_test(model, prep.test, cfg))
     write_metrics(doc, run_dir / "metrics.json")
     _write_json(run_dir / "spike_rates.json", spike_rates_on_test(model, prep.test, cfg))
     report.write_run_report(run_dir)
