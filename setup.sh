@@ -8,3 +8,9 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
 .venv/bin/python -m pip install -q -e ".[test]"
+# export (ONNX, NIR) and the NIR round-trip tests; torch pinned in the same command so pip keeps it.
+# spikingjelly asks for torchvision/torchaudio/tensorboard, which its NIR import does not use: --no-deps
+# plus the one dependency that import needs (loguru). snntorch and nirtorch: no deps beyond torch and nir.
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" onnx==1.23.2 onnxruntime==1.31.1 onnxscript==0.7.2 \
+    nir==1.0.8 loguru==0.7.3
+.venv/bin/python -m pip install -q --no-deps nirtorch==2.6 snntorch==1.0.0 spikingjelly==2.0.0

@@ -1,0 +1,198 @@
+"""`pedsnn export`: ONNX graphs run by onnxruntime and NIR graphs imported by SpikingJelly and
+snnTorch compute what pedsnn computes (logits and every layer's spikes)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pedsnn import config
+from pedsnn.cli import main as cli
+from pedsnn.model import convsnn, export
+from pedsnn.model.convsnn import ConvSNN
+from test_model_equivalence import clips, randomised_model
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def save_checkpoint(model, path, **cfg):
+    state = {"model": model.float().state_dict(), "config": dataclasses.asdict(config.from_dict(cfg)), "epoch": 1}
+    torch.save(state, path)
+    return path
+
+
+def reference(model, x):
+    """pedsnn's reference loop on x: logits, spikes per layer and, per clip, the smallest distance of
+    any membrane (before firing) to the threshold, computed alongside in the model's dtype."""
+    margins = []
+
+    def step(v, i, **lif):
+        h = (0 if v is None else v) + (-((0 if v is None else v) - lif["v_leak"]) + i) / lif["tau"]
+        margins.append((h - lif["v_th"]).abs().flatten(1).amin(1))
+        return lif_step(v, i, **lif)
+
+    lif_step, spikes = convsnn.lif_step, {}
+    convsnn.lif_step = step
+    try:
+        with torch.no_grad():
+            logits = model.forward_reference(x, spikes=spikes)
+    finally:
+        convsnn.lif_step = lif_step
+    return logits, spikes, torch.stack(margins).amin(0)
+
+
+@pytest.mark.slow
+def test_onnx_graphs_give_pedsnn_logits_and_predictions(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    T = 3
+    model = randomised_model(seed=2).float().eval()
+    x = clips(12, T).float()
+    with torch.no_grad():  # a readout bias that splits these clips between the classes
+        d = model(x)
+        model.fc_out.bias[1] += (d[:, 0] - d[:, 1]).median()
+    ckpt = save_checkpoint(model, tmp_path / "best.pt", T=T)
+    assert cli(["export", str(ckpt), "--format", "onnx", "--out", str(tmp_path / "m.onnx"), "--streaming"]) == 0
+    # float32 in both: keep to clips where no membrane is within rounding reach of the threshold
+    _, _, margin = reference(model.double(), x.double())
+    x = x[margin > 2e-5]
+    assert len(x) >= 4
+    model.float()
+    with torch.no_grad():
+        ours = model(x).numpy()
+    sess = ort.InferenceSession(str(tmp_path / "m.onnx"), providers=["CPUExecutionProvider"])
+    theirs = sess.run(None, {"clip": x.numpy()})[0]
+    assert np.abs(theirs - ours).max() <= 1e-5
+    assert (theirs.argmax(1) == ours.argmax(1)).all()
+    assert len(set(ours.argmax(1).tolist())) == 2  # both classes predicted: the comparison is not trivial
+    # the step graph: T steps from v = 0, the mean of its logits is the clip's
+    step = ort.InferenceSession(str(tmp_path / "m.step.onnx"), providers=["CPUExecutionProvider"])
+    vs = [np.zeros((len(x), *s), np.float32) for s in export.STATE_SHAPES]
+    total = 0
+    for t in range(T):
+        logit, *vs = step.run(None, {"frame": x[:, t].numpy(), **{f"v{k + 1}": v for k, v in enumerate(vs)}})
+        total = total + logit
+    assert np.abs(total / T - ours).max() <= 1e-5
+
+
+def avg_model():
+    m = randomised_model(seed=4, pool="avg").eval()
+    with torch.no_grad():  # enough drive that every layer spikes
+        for bn in (m.bn1, m.bn2, m.bn3, m.bn_fc):
+            bn.weight.uniform_(0.5, 3.0)
+            bn.bias.uniform_(-0.2, 0.5)
+    return m
+
+
+def spikes_by_hooks(net, names, pick=lambda out: out):
+    rec = {n: [] for n in names}
+    for n in names:
+        getattr(net, n).register_forward_hook(lambda mod, inp, out, n=n: rec[n].append(pick(out).detach().clone()))
+    return rec
+
+
+def check_against_pedsnn(run_step, rec, model, x):
+    T = x.shape[1]
+    logits, spikes, margin = reference(model, x)
+    assert margin.min() > 1e-9  # no exact ties: NIR fires on v > v_th, pedsnn on v >= v_th
+    out = sum(run_step(x[:, t]) for t in range(T)) / T
+    assert (out - logits).abs().max() <= 1e-10
+    for name in ("lif1", "lif2", "lif3", "lif_fc"):
+        assert torch.equal(torch.stack(rec[name]), torch.stack(spikes[name])), name
+        assert torch.stack(spikes[name]).sum() > 0
+
+
+@pytest.mark.slow
+def test_nir_graph_imported_by_spikingjelly_gives_pedsnn_spikes_and_logits(tmp_path):
+    pytest.importorskip("spikingjelly")
+    from spikingjelly.activation_based.nir_exchange import import_from_nir
+
+    model, T = avg_model(), 4
+    export.export_nir(model, tmp_path / "m.nir", T)  # float64 weights: the comparison is exact
+    net = import_from_nir(str(tmp_path / "m.nir"), dtype=torch.float64)
+    rec = spikes_by_hooks(net, ("lif1", "lif2", "lif3", "lif_fc"), pick=lambda out: out[0])
+    state = [None]
+
+    def run_step(frame):
+        y, state[0] = net(frame, state[0])
+        return y
+
+    with torch.no_grad():
+        check_against_pedsnn(run_step, rec, model, clips(3, T))
+
+
+class SpikesAsInput(torch.nn.Module):
+    """snnTorch's spikes come back float32 whatever the dtype: give them the input's dtype (0/1, exact)."""
+
+    def __init__(self, lif):
+        super().__init__()
+        self.lif = lif
+
+    def forward(self, x):
+        return self.lif(x).to(x.dtype)
+
+
+class FlattenPerSample(torch.nn.Module):
+    """NIR's Flatten dims leave the batch out; torch.nn.Flatten(start_dim=0) would flatten the batch."""
+
+    def forward(self, x):
+        return x.flatten(1)
+
+
+def affine(node):
+    lin = torch.nn.Linear(node.weight.shape[1], node.weight.shape[0], bias=True)
+    lin.weight.data, lin.bias.data = torch.from_numpy(node.weight), torch.from_numpy(node.bias)
+    return lin
+
+
+@pytest.mark.slow
+def test_nir_graph_imported_by_snntorch_gives_pedsnn_spikes_and_logits(tmp_path):
+    pytest.importorskip("snntorch")
+    import nir
+    import nirtorch
+    import snntorch.utils
+    from snntorch.import_nir import _nir_to_snntorch_module as snn_module
+
+    model, T = avg_model(), 4
+    export.export_nir(model, tmp_path / "m.nir", T)
+    graph = nir.read(str(tmp_path / "m.nir"))
+    # snnTorch's own mappings for conv, pooling and LIF (Leaky: beta = 1 - dt/tau = 0.5, its membrane
+    # is 2 v with threshold 1, an exact rescaling); ours for Flatten and Affine
+    node_map = {nir.Conv2d: lambda n: snn_module(n, init_hidden=True),
+                nir.AvgPool2d: lambda n: snn_module(n, init_hidden=True),
+                nir.LIF: lambda n: SpikesAsInput(snn_module(n, init_hidden=True)),
+                nir.Flatten: lambda n: FlattenPerSample(), nir.Affine: affine}
+    net = nirtorch.nir_to_torch(graph, node_map, dtype=torch.float64)
+    snntorch.utils.reset(net)
+    rec = spikes_by_hooks(net, ("lif1", "lif2", "lif3", "lif_fc"))
+    state = [None]
+
+    def run_step(frame):
+        y, state[0] = net(frame, state[0])
+        return y
+
+    with torch.no_grad():
+        check_against_pedsnn(run_step, rec, model, clips(3, T))
+
+
+def test_nir_metadata_and_lif_parameters(tmp_path):
+    import nir
+
+    ckpt = save_checkpoint(avg_model(), tmp_path / "best.pt", pool="avg")
+    assert cli(["export", str(ckpt), "--format", "nir", "--out", str(tmp_path / "m.nir")]) == 0
+    g = nir.read(str(tmp_path / "m.nir"))
+    assert int(g.metadata["T"]) == 9 and "mean over the T timesteps" in g.metadata["readout"]
+    lif = g.nodes["lif1"]
+    assert np.allclose(lif.tau, 2 * export.DT) and np.all(lif.r == 1) and np.all(lif.v_threshold == 0.5)
+    assert np.all(lif.v_leak == 0) and np.all(lif.v_reset == 0)
+    # forward Euler of tau dv/dt = v_leak - v + r I at dt: the step factor is pedsnn's 1 / tau
+    assert np.allclose(export.DT / lif.tau, 1 / 2.0)
+    assert [type(g.nodes[n]).__name__ for n in ("conv1", "pool1", "flatten", "fc1")] == ["Conv2d", "AvgPool2d", "Flatten", "Affine"]
+
+
+def test_max_pool_checkpoint_gets_a_one_line_error_for_nir(tmp_path, capsys):
+    ckpt = save_checkpoint(ConvSNN(), tmp_path / "best.pt")
+    assert cli(["export", str(ckpt), "--format", "nir", "--out", str(tmp_path / "m.nir")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no max pooling" in err and "--pool avg" in err and "best.pt" in err
+    assert not (tmp_path / "m.nir").exists()
