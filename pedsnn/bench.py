@@ -47,11 +47,12 @@ def _stream_inputs(args):
     import numpy as np
 
     from .model.bench import STREAM_FRAMES, STREAM_WARMUP
-    from .predict import load_checkpoint_model, open_sequences
+    from .predict import open_sequences
+    from .runs import load_model
 
     out = {}
     if args.checkpoint:
-        out["model"], _ = load_checkpoint_model(args.checkpoint)
+        out["model"], _ = load_model(args.checkpoint)
     if args.source:
         frames = []  # as many as the benchmark replays (it checks there are enough)
         for _, seq in open_sequences(args.source):

@@ -2,13 +2,16 @@
 
 Each subcommand lives in its own module, which defines `add_arguments(parser)` and
 `main(args) -> int | None`; only the chosen module is imported, so `pedsnn --help` is instant.
+Here, for every command: data warnings as one line each, and a PedsnnError as one `error:` line
+with exit code 1.
 """
 
 import argparse
 import importlib
 import sys
+import warnings
 
-from .errors import PedsnnError
+from .errors import DataWarning, PedsnnError
 
 COMMANDS = {
     "convert": ("pedsnn.convert", "RGB video / frame folder / JAAD root -> DVS events and DVS-PedX frames"),
@@ -35,6 +38,22 @@ def build_parser(command=None):
     return parser
 
 
+def one_line_warnings():
+    """Data warnings (leaky protocol, absent splits, ...) as `warning: ...` lines instead of
+    Python's two-line file:line format; other warnings unchanged."""
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DataWarning):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    if not getattr(shown, "one_line", False):
+        show.one_line = True
+        warnings.showwarning = show
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
@@ -44,6 +63,7 @@ def main(argv=None):
     if args.command is None:
         parser.print_help()
         return 2
+    one_line_warnings()
     try:
         rc = importlib.import_module(COMMANDS[args.command][0]).main(args)
     except PedsnnError as e:

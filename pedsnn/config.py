@@ -1,8 +1,9 @@
-"""One flat configuration whose defaults are the paper's values (SPEC §3–§5).
+"""One flat configuration whose defaults are the paper's values (docs/model.md#training).
 
 `configs/paper.yaml` lists the same values; a run loads a YAML file, applies command-line
 overrides (`--lr 0.001`, `--protocol paper`), validates every key and type, and saves the
-resolved config into its run directory.
+resolved config into its run directory. The names shared by every stage (domains, test splits)
+live here too.
 """
 
 import dataclasses
@@ -12,10 +13,12 @@ from pathlib import Path
 
 import yaml
 
+from .atomic import atomic_path
 from .errors import PedsnnError
 
 PAPER_YAML = Path(__file__).parent / "configs" / "paper.yaml"
 DOMAINS = ("jaad", "carla_normal", "carla_adverse")
+TEST_SPLITS = (*DOMAINS, "combined")  # the test splits of metrics.json: each domain, then all pooled
 
 
 @dataclass
@@ -43,7 +46,7 @@ class Config:
     v_th: float = 0.5
     v_leak: float = 0.0
     surrogate_scale: float = 0.3
-    fast: bool = True  # fused training path (identical results to the reference loop)
+    backend: str = "auto"  # auto | reference | torch | cpp (model/backend.py; identical results)
     # optimisation
     epochs: int = 15
     batch_size: int = 32
@@ -53,6 +56,7 @@ class Config:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     class_weights: bool = True
+    loss_norm: str = "weights"  # weights (PyTorch: weighted sum / sum of weights) | batch (the paper's eq.: / B)
     plateau_factor: float = 0.5
     plateau_patience: int = 2
     early_stop_patience: int = 5
@@ -66,7 +70,9 @@ class Config:
     max_train_clips: int | None = None  # subsample the training split per epoch (quick runs)
 
 
-CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"), "device": None}
+CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
+           "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch")}
+LEGACY = {"fast": ("backend", {True: "auto", False: "reference"})}  # old key: (new key, value map)
 
 
 def field_types():
@@ -121,7 +127,12 @@ def validate(cfg: Config) -> Config:
 def from_dict(d: dict, base: Config | None = None, source: str = "config") -> Config:
     types = field_types()
     values = dataclasses.asdict(base or Config())
-    for k, v in (d or {}).items():
+    d = dict(d or {})
+    for old, (new, mapping) in LEGACY.items():  # configs saved by earlier versions
+        if old in d:
+            v = d.pop(old)
+            d.setdefault(new, mapping.get(v, v))
+    for k, v in d.items():
         if k not in types:
             raise PedsnnError(f"{source}: unknown config key '{k}'")
         values[k] = _coerce(k, v, types[k])
@@ -144,17 +155,43 @@ def load(path=None, overrides: dict | None = None) -> Config:
 
 
 def save(cfg: Config, path):
-    from .atomic import atomic_path
-
     with atomic_path(path) as tmp:
         Path(tmp).write_text(yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False))
 
 
-def add_override_args(parser):
-    """Add one `--key VALUE` option per config field (VALUE parsed as YAML: 1e-3, true, [1,2])."""
-    g = parser.add_argument_group("config overrides (defaults from the config file)")
-    for name in field_types():
-        g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+HELP = {
+    "jaad": "JAAD-domain root (DVS-PedX layout)", "carla_normal": "CARLA normal-weather root",
+    "carla_adverse": "CARLA adverse-weather root", "cache_dir": "64x64 frame cache folder (null: beside the run)",
+    "frame_size": "network input side in pixels", "T": "frames per clip", "stride": "frames between clip starts",
+    "protocol": "split protocol: grouped (whole sequences) or paper (clip-level, leaky)",
+    "jaad_split": "JAAD split: protocol, or official (JAAD split_ids lists)",
+    "jaad_split_ids": "folder with the official train.txt/val.txt/test.txt", "split": "train/val/test ratios",
+    "oversample_jaad": "repeat JAAD training clips k = round(N_carla / N_jaad) times",
+    "augment": "clip-consistent augmentation of JAAD training clips", "flip_p": "horizontal flip probability",
+    "brightness": "brightness factor range [lo, hi]", "crop": "crop side before resizing back",
+    "tau": "LIF membrane time constant (steps)", "v_th": "LIF threshold", "v_leak": "LIF leak and reset potential",
+    "surrogate_scale": "surrogate gradient peak", "backend": "implementation: auto, reference, torch or cpp",
+    "epochs": "maximum epochs", "batch_size": "clips per batch", "lr": "AdamW learning rate",
+    "betas": "AdamW betas [b1, b2]", "eps": "AdamW epsilon", "weight_decay": "AdamW weight decay",
+    "grad_clip": "gradient-norm clip", "class_weights": "weight the loss by w_c = N / (2 N_c)",
+    "loss_norm": "weighted loss divided by the sum of weights (weights) or by the batch size (batch)",
+    "plateau_factor": "ReduceLROnPlateau factor", "plateau_patience": "ReduceLROnPlateau patience (epochs)",
+    "early_stop_patience": "epochs without val-accuracy gain before stopping",
+    "early_stop_delta": "smallest val-accuracy gain that counts", "seed": "seed of splits, order and augmentation",
+    "workers": "data-loader worker processes", "threads": "torch threads (0: torch's default)",
+    "device": "cpu or cuda", "bootstrap": "bootstrap resamples for the confidence intervals",
+    "max_train_clips": "training items drawn per epoch (null: all)",
+}
+
+
+def add_override_args(parser, keys=None, title="config overrides (defaults from the config file)"):
+    """One `--key VALUE` option per config field in `keys` (default: all); VALUE is parsed as YAML
+    (1e-3, true, [1,2]). Each option's help gives the key's meaning and the paper's default."""
+    g = parser.add_argument_group(title)
+    defaults = dataclasses.asdict(Config())
+    for name in keys or field_types():
+        g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None,
+                       help=f"{HELP[name]} (default {defaults[name]})".replace("%", "%%"))
 
 
 def overrides_from_args(args) -> dict:

@@ -1,25 +1,24 @@
 """`pedsnn convert`: RGB video / frame folder / JAAD root -> DVS events and DVS-PedX-layout frames.
 
-Per sequence, `OUT/<name>/` holds `events.h5` (v2e layout), one SOURCE frame per inter-frame
-interval at the emulation size, named `{N}-{Y}.png` (labelled) or `{N}.png` (unlabelled), N the
-index of the source frame that closes the interval, and `manifest.json` (every parameter, the
-emulator version, counts). A sequence folder is built under a temporary name and renamed when
-complete, so a folder with a manifest is always a whole sequence; a re-run skips those (a killed
-conversion resumes) and refuses one made with other parameters unless `--overwrite`.
+This module is the command: it turns the input into one job per sequence, decides which are done,
+and runs the others in worker processes. What a job computes is `pedsnn.events.convert`
+(`convert_sequence`): per sequence, `OUT/<name>/` holds `events.h5` (v2e layout), one SOURCE frame
+per inter-frame interval named `{N}-{Y}.png` (labelled) or `{N}.png`, and `manifest.json`. A re-run
+skips finished sequences (a killed conversion resumes) and refuses one made with other parameters
+unless `--overwrite`.
 
     pedsnn convert clip.mp4 out/                      # out/clip/{events.h5, 1.png, 2.png, ...}
     pedsnn convert frames/ out/ --fps 30 --labels labels.csv     # out/frames/{N}-{Y}.png
-    pedsnn convert /data/JAAD out/jaad --workers 4 --empty-filter  # JAAD_clips/ + annotations/
+    pedsnn convert /data/JAAD out/jaad --workers 2    # JAAD_clips/ + annotations/, empty-frame filter on
 
-Timestamps are t_i = i / fps (SPEC §2). Each sequence gets its own emulator seed derived from
-`--seed` and its name, so results do not depend on the order or the number of workers.
+Timestamps are t_i = i / fps (docs/emulator.md). Each sequence gets its own emulator seed derived
+from `--seed` and its name, so results do not depend on the order or the number of workers. The
+empty-frame filter is the paper's for JAAD: on by default for a JAAD root, off for other inputs.
 """
 
-import hashlib
-import inspect
-import json
+import argparse
+import dataclasses
 import os
-import re
 import shutil
 import sys
 import time
@@ -27,298 +26,21 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from .atomic import atomic_path
+from .data import jaad
 from .errors import PedsnnError
+from .events.convert import ConvertParams, convert_sequence, parse_size, read_manifest
+from .events.emulate import MODELS, EmulatorParams
+from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
 
-MANIFEST = "manifest.json"
-FORMAT = "pedsnn-convert/1"
-EMULATOR_PARAMS = (
-    "pos_thres",
-    "neg_thres",
-    "sigma_thres",
-    "cutoff_hz",
-    "leak_rate_hz",
-    "shot_noise_rate_hz",
-    "refractory_period_s",
-)
 JAAD_FPS = 30000 / 1001  # 29.97: what the JAAD clips declare; used for `images/` without --fps
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-# ---------------------------------------------------------------------------------------------
-# one sequence
-
-
-def emulator_version() -> str:
-    from . import __version__
-    from .events import emulate
-
-    return str(getattr(emulate, "__version__", None) or getattr(emulate, "VERSION", None) or __version__)
-
-
-def resolve_emulator_params(params=None) -> dict:
-    """Every EventEmulator parameter, defaults filled in from its signature, as plain floats."""
-    from .events.emulate import EventEmulator
-
-    sig = inspect.signature(EventEmulator)
-    params = dict(params or {})
-    unknown = sorted(set(params) - set(EMULATOR_PARAMS))
-    if unknown:
-        raise PedsnnError(f"unknown emulator parameter(s) {', '.join(unknown)}; known: {', '.join(EMULATOR_PARAMS)}")
-    out = {}
-    for k in EMULATOR_PARAMS:
-        v = params.get(k)
-        v = sig.parameters[k].default if v is None else v
-        try:
-            out[k] = float(v)
-        except (TypeError, ValueError):
-            raise PedsnnError(f"emulator parameter {k}: expected a number, got {v!r}") from None
-    EventEmulator(1, 1, **out, seed=0)  # the emulator's own checks (PedsnnError), before any work
-    return out
-
-
-def _labels_array(labels):
-    """uint8 [n] with 0/1 (255 = no label) from an array / list / {frame: label} dict, or None."""
-    if labels is None:
-        return None
-    if isinstance(labels, dict):
-        n = max(labels) + 1 if labels else 0
-        arr = np.full(n, 255, np.uint8)
-        for k, v in labels.items():
-            arr[int(k)] = v
-        labels = arr
-    arr = np.asarray(labels)
-    if arr.ndim != 1 or not np.isin(arr, (0, 1, 255)).all():
-        raise PedsnnError("labels must be one 0/1 value per source frame")
-    return arr.astype(np.uint8)
-
-
-def labels_digest(labels):
-    if labels is None:
-        return None
-    return {"n": int(len(labels)), "n_crossing": int((labels == 1).sum()), "sha1": hashlib.sha1(labels.tobytes()).hexdigest()}
-
-
-def sequence_params(fps, size, emulator_params=None, seed=None, empty_filter=False, keep_rgb=False, labels=None, extra=None):
-    """Everything that determines a sequence's output: a re-run with equal params is skipped."""
-    params = {
-        "fps": float(fps),
-        "size": None if size is None else [int(size[0]), int(size[1])],
-        "emulator": resolve_emulator_params(emulator_params),
-        "emulator_version": emulator_version(),
-        "seed": None if seed is None else int(seed),
-        "empty_filter": bool(empty_filter),
-        "keep_rgb": bool(keep_rgb),
-        "labels": labels_digest(_labels_array(labels)),
-        **(extra or {}),
-    }
-    return json.loads(json.dumps(params))  # what a manifest will read back (lists, not tuples)
-
-
-def default_size(width, height):
-    """Half the input (the paper: 1920x1080 -> 960x540)."""
-    return max(1, width // 2), max(1, height // 2)
-
-
-class EventWriter:
-    """`events.h5` written while it grows, so a long 960x540 clip (~10^5 events per frame) never
-    holds all its events in memory: the first block goes through `io.write_h5` (v2e's layout with
-    resizable datasets), later blocks are appended to the same datasets in the same row format."""
-
-    def __init__(self, path, attrs=None, block_events=2_000_000):
-        self.path, self.attrs, self.block_events = Path(path), attrs, block_events
-        self.buffer, self.n_buffered, self.started = [], 0, False
-        self.n_events = self.n_on = 0
-
-    def add(self, events):
-        if len(events):
-            self.buffer.append(events)
-            self.n_buffered += len(events)
-            self.n_events += len(events)
-            self.n_on += int((events["p"] > 0).sum())
-            if self.n_buffered >= self.block_events:
-                self._flush()
-
-    def _flush(self, frame_idx=None):
-        from .events.emulate import empty_events
-        from .events.io import append_h5, write_h5
-
-        events = np.concatenate(self.buffer) if self.buffer else empty_events()
-        self.buffer, self.n_buffered = [], 0
-        if self.started:
-            append_h5(self.path, events, frame_idx=frame_idx)
-        else:  # the common case: everything in one write_h5
-            write_h5(self.path, events, frame_idx=frame_idx, attrs=self.attrs)
-            self.started = True
-
-    def close(self, frame_idx=None):
-        self._flush(frame_idx)
-
-
-def convert_sequence(
-    frames,
-    fps,
-    out_dir,
-    labels=None,
-    size=None,
-    emulator_params=None,
-    seed=None,
-    empty_filter=False,
-    keep_rgb=False,
-    *,
-    extra_params=None,
-    input_info=None,
-    progress=None,
-) -> dict:
-    """Emulate one sequence and write `out_dir/` atomically (see the module docstring).
-
-    `frames`: BGR uint8 images, or `(index, image)` pairs with increasing source indices (a
-    FrameSource yields those; a gap is a skipped corrupt frame). `labels`: one 0/1 per source
-    frame (array or {frame: label}); DVS frame N takes label[N]. `size`: (W, H) of the
-    emulation, default half the input. Returns the manifest (a dict).
-    """
-    import cv2
-
-    from . import __version__
-    from .events.emulate import EventEmulator, preprocess
-    from .events.render import is_empty_frame, to_source_frames
-    from .events.sources import check_fps
-
-    out_dir = Path(out_dir)
-    fps = check_fps(fps, out_dir)
-    labels = _labels_array(labels)
-    params = sequence_params(fps, size, emulator_params, seed, empty_filter, keep_rgb, labels, extra_params)
-    emu_params = params["emulator"]
-    started = time.perf_counter()
-    n_read = n_written = n_empty = n_crossing = 0
-    first_size = emu = t_prev = i_prev = None
-    counts, frame_numbers = [], []
-    what = (input_info or {}).get("path", out_dir)
-
-    with atomic_path(out_dir) as tmp:
-        tmp.mkdir()
-        if keep_rgb:
-            (tmp / "rgb").mkdir()
-        for k, item in enumerate(frames):
-            i, frame = item if isinstance(item, tuple) else (k, item)
-            frame = _as_bgr(frame, what, i)
-            h, w = frame.shape[:2]
-            if first_size is None:
-                first_size = (w, h)
-                W, H = size or default_size(w, h)
-                params["size"] = [W, H]
-                emu = EventEmulator(W, H, **emu_params, seed=seed)
-                attrs = {"fps": fps, "width": W, "height": H, "seed": seed,
-                         "emulator": emu_params, "source": str(what)}
-                writer = EventWriter(tmp / "events.h5", attrs=attrs)
-            elif (w, h) != first_size:
-                raise PedsnnError(f"{what}: frame {i} is {w}x{h}, earlier frames are {first_size[0]}x{first_size[1]}")
-            if i_prev is not None and i <= i_prev:
-                raise PedsnnError(f"{what}: frame index {i} after {i_prev}: timestamps must increase")
-            t = i / fps
-            events = emu.generate_events(preprocess(frame, W, H), t)
-            n_read += 1
-            if keep_rgb:
-                cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(frame, (W, H), interpolation=cv2.INTER_AREA))
-            if t_prev is not None:
-                writer.add(events)
-                counts.append(len(events))
-                dvs = to_source_frames(events, np.array([t_prev, t]), W, H)[0]
-                if empty_filter and is_empty_frame(dvs):
-                    n_empty += 1
-                else:
-                    name = f"{i}.png"
-                    if labels is not None:
-                        y = int(labels[i]) if i < len(labels) else 255
-                        if y == 255:
-                            raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
-                        name = f"{i}-{y}.png"
-                        n_crossing += y
-                    if not cv2.imwrite(str(tmp / name), dvs):
-                        raise PedsnnError(f"{out_dir}: cannot write {name}")
-                    frame_numbers.append(i)
-                    n_written += 1
-            t_prev, i_prev = t, i
-            if progress is not None:
-                progress.update(1)
-        if n_read < 2:
-            raise PedsnnError(f"{what}: needs at least 2 readable frames, got {n_read}")
-
-        # v2e's frame_idx: per frame read, the number of events up to and including it
-        writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]))
-        seconds = time.perf_counter() - started
-        skipped = list(getattr(frames, "skipped", []))
-        manifest = {
-            "format": FORMAT,
-            "finished": True,
-            "name": out_dir.name,
-            "input": input_info or {},
-            "params": params,
-            "emulator": {
-                "class": "pedsnn.events.emulate.EventEmulator",
-                "version": params["emulator_version"],
-                "params": getattr(emu, "params", None),  # all of them, e.g. model and timestamp precision
-            },
-            "pedsnn_version": __version__,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "counts": {
-                "source_frames": n_read,
-                "corrupt_skipped": len(skipped),
-                "corrupt_skipped_frames": skipped,
-                "dvs_frames": n_written,
-                "empty_removed": n_empty,
-                "crossing_frames": n_crossing if labels is not None else None,
-                "events": writer.n_events,
-                "on_events": writer.n_on,
-                "off_events": writer.n_events - writer.n_on,
-                "first_frame": frame_numbers[0] if frame_numbers else None,
-                "last_frame": frame_numbers[-1] if frame_numbers else None,
-            },
-            "seconds": round(seconds, 3),
-            "frames_per_second": round(n_read / seconds, 2) if seconds > 0 else None,
-            "threads": {"cv2": cv2.getNumThreads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")},
-        }
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
-    return manifest
-
-
-def _as_bgr(frame, what, i):
-    import cv2
-
-    frame = np.asarray(frame)
-    if frame.dtype != np.uint8:
-        raise PedsnnError(f"{what}: frame {i} is {frame.dtype}, expected uint8")
-    if frame.ndim == 2:
-        return cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-    if frame.ndim == 3 and frame.shape[2] == 4:
-        return cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
-    if frame.ndim != 3 or frame.shape[2] != 3:
-        raise PedsnnError(f"{what}: frame {i} has shape {frame.shape}, expected HxWx3 BGR")
-    return frame
-
-
-def read_manifest(seq_dir):
-    """The manifest of a finished sequence folder, or None when there is none."""
-    path = Path(seq_dir) / MANIFEST
-    try:
-        m = json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as e:
-        raise PedsnnError(f"{path}: unreadable manifest ({e}); use --overwrite to convert again") from None
-    return m if isinstance(m, dict) and m.get("finished") else None
+EMULATOR_FLOATS = [f.name for f in dataclasses.fields(EmulatorParams) if f.name != "model"]
 
 
 # ---------------------------------------------------------------------------------------------
 # inputs -> sequence jobs
-
-
-def parse_size(text):
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
-    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
-        raise PedsnnError(f"--size: expected WxH with positive integers (e.g. 960x540), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
 
 
 def read_labels_csv(path) -> dict:
@@ -362,8 +84,6 @@ def is_jaad_root(path):
 
 def _jaad_videos(root):
     """{vid: clip path or images folder} of a JAAD root (JAAD_clips/ preferred over images/)."""
-    from .events.sources import is_video_file
-
     clips, images = root / "JAAD_clips", root / "images"
     if clips.is_dir():
         found = {p.stem: p for p in sorted(clips.iterdir()) if p.is_file() and is_video_file(p) and p.name[0] != "."}
@@ -380,12 +100,14 @@ def _jaad_videos(root):
     return found
 
 
+def emulator_params(args):
+    values = {k: getattr(args, k) for k in EMULATOR_FLOATS if getattr(args, k) is not None}
+    return EmulatorParams(**values, model=args.emulator_model)
+
+
 def plan_jobs(args):
     """(jobs, notes): a job (dict) per sequence of the input, with its output folder and the
     parameters a finished one must have been made with; notes for the user."""
-    from .data import jaad
-    from .events.sources import FolderSource, is_video_file, list_frame_files, open_source
-
     inp = Path(args.input)
     out = Path(args.output)
     if not inp.exists():
@@ -394,8 +116,9 @@ def plan_jobs(args):
     common = dict(fps=args.fps, on_corrupt=args.on_corrupt, max_frames=args.max_frames)
     entries = []  # (name, source, labels, labels_info)
     notes = []
+    jaad_root = is_jaad_root(inp)
 
-    if is_jaad_root(inp):
+    if jaad_root:
         if args.labels:
             raise PedsnnError("--labels: a JAAD root takes its labels from annotations/; leave --labels out")
         for vid, path in _jaad_videos(inp).items():
@@ -436,29 +159,16 @@ def plan_jobs(args):
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise PedsnnError(f"{inp}: several inputs would write the same sequence folder: {', '.join(dup)}")
-    emulator_params = {k: getattr(args, k) for k in EMULATOR_PARAMS}
+    # the paper filters empty frames of JAAD: on by default there, off elsewhere
+    empty_filter = jaad_root if args.empty_filter is None else args.empty_filter
+    emulator = emulator_params(args)
     jobs = []
     for name, src, labels, labels_info in entries:
-        seq_size = size or default_size(src.width, src.height)
-        seed = sequence_seed(args.seed, name)
+        params = ConvertParams(src.fps, size, emulator, sequence_seed(args.seed, name), empty_filter, args.keep_rgb)
+        params = params.for_input(src.width, src.height)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
-        params = sequence_params(src.fps, seq_size, emulator_params, seed, args.empty_filter, args.keep_rgb, labels, extra)
-        jobs.append(
-            dict(
-                name=name,
-                source=src,
-                labels=labels,
-                labels_info=labels_info,
-                size=seq_size,
-                seed=seed,
-                emulator_params=emulator_params,
-                empty_filter=args.empty_filter,
-                keep_rgb=args.keep_rgb,
-                out_dir=out / name,
-                params=params,
-                run_seed=args.seed,
-            )
-        )
+        jobs.append(dict(name=name, source=src, labels=labels, labels_info=labels_info, params=params,
+                         extra=extra, record=params.record(labels, extra), out_dir=out / name, run_seed=args.seed))
     return jobs, notes
 
 
@@ -488,9 +198,9 @@ def job_state(job, overwrite):
     out_dir = job["out_dir"]
     manifest = read_manifest(out_dir) if not overwrite else None
     if manifest is not None:
-        if manifest.get("params") == job["params"]:
+        if manifest.get("params") == job["record"]:
             return "done"
-        diff = _differences(manifest.get("params", {}), job["params"])
+        diff = _differences(manifest.get("params", {}), job["record"])
         raise PedsnnError(
             f"{out_dir}: holds a finished conversion with other parameters ({'; '.join(diff[:4])}); "
             "use --overwrite to replace it"
@@ -507,20 +217,8 @@ def run_job(job, progress=None):
     info["run_seed"] = job["run_seed"]  # the sequence's seed derives from it and the name
     if job["labels_info"]:
         info["labels"] = job["labels_info"]
-    return convert_sequence(
-        src,
-        src.fps,
-        job["out_dir"],
-        labels=job["labels"],
-        size=job["size"],
-        emulator_params=job["emulator_params"],
-        seed=job["seed"],
-        empty_filter=job["empty_filter"],
-        keep_rgb=job["keep_rgb"],
-        extra_params={"max_frames": src.max_frames, "on_corrupt": src.on_corrupt},
-        input_info=info,
-        progress=progress,
-    )
+    return convert_sequence(src, job["out_dir"], job["params"], job["labels"], extra_params=job["extra"],
+                            input_info=info, progress=progress)
 
 
 def _worker_init():
@@ -542,8 +240,6 @@ def _worker_run(job):
 def run_jobs(jobs, workers=1, show_progress=None):
     """Convert `jobs` (in order with one worker, in parallel processes otherwise); yields
     (name, manifest) as each finishes; the first failure stops the run (finished ones stay)."""
-    from tqdm import tqdm
-
     if workers <= 1 or len(jobs) <= 1:
         total = sum(j["source"].n_expected or 0 for j in jobs) or None
         with tqdm(total=total, unit="frame", desc="convert", disable=show_progress is False or None) as bar:
@@ -593,14 +289,15 @@ def add_arguments(p):
     p.add_argument("--fps", type=float, help="frame rate (required for frame folders; overrides a video's own)")
     p.add_argument("--size", help="emulation and output size WxH (default: half the input, e.g. 960x540 for JAAD)")
     p.add_argument("--labels", help="CSV of frame,label (0/1) for a single video or frame folder")
-    from .events.emulate import EventEmulator
-
-    defaults = inspect.signature(EventEmulator).parameters
     g = p.add_argument_group("emulator (defaults: the paper's = v2e's values)")
-    for k in EMULATOR_PARAMS:
-        g.add_argument(f"--{k.replace('_', '-')}", dest=k, type=float, metavar="V", help=f"default {defaults[k].default:g}")
+    for k in EMULATOR_FLOATS:
+        g.add_argument(f"--{k.replace('_', '-')}", dest=k, type=float, metavar="V", help=f"default {getattr(EmulatorParams(), k):g}")
+    g.add_argument("--emulator-model", choices=MODELS, default="v2e",
+                   help="v2e (default: what v2e computes) or paper (the paper's literal formulas, for ablations)")
     p.add_argument("--seed", type=int, default=0, help="emulator seed; each sequence derives its own from it (default 0)")
-    p.add_argument("--empty-filter", action="store_true", help="drop near-empty DVS frames (SPEC §2, JAAD)")
+    p.add_argument("--empty-filter", action=argparse.BooleanOptionalAction, default=None,
+                   help="drop near-empty DVS frames (docs/emulator.md#empty-frame-filter); default: on for a JAAD "
+                        "root (the paper's pipeline), off for other inputs")
     p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
@@ -610,13 +307,9 @@ def add_arguments(p):
 
 
 def main(args):
-    from tqdm import tqdm
-
     if args.workers < 1:
         raise PedsnnError(f"--workers: must be >= 1, got {args.workers}")
     if args.fps is not None:
-        from .events.sources import check_fps
-
         check_fps(args.fps, "--fps")
     jobs, notes = plan_jobs(args)
     for note in notes:

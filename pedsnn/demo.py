@@ -20,23 +20,28 @@ The demo trains for fewer epochs (DEMO_SIZES) so that the whole job stays under 
 
 import dataclasses
 import json
+import multiprocessing as mp
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from . import config as config_mod
 from .atomic import atomic_path
+from .cli import one_line_warnings
 from .config import DOMAINS
+from .data.datasets import load_sequences
 from .errors import PedsnnError
+from .report import write_demo_report
+from .synth import synth
+from .train import train
 
 PROTOCOLS = ("grouped", "paper")
 # Per demo size: the synth dataset and the training length, sized for the 10-minute budget on 2 CPU
-# cores (the rest of the config is the paper's). The default uses synth's `medium` dataset: with
-# fewer sequences per domain (synth `small`, 48) a grouped test split holds only ~6 sequences per
-# domain and the JAAD-domain result was little better than the majority baseline; 100 sequences
-# per domain and 10 epochs of 1500 fresh training clips gave 0.81 / 0.85 / 0.76 grouped accuracy
-# (baselines ~0.56). `tiny` is for tests.
+# cores (the rest of the config is the paper's). The default uses synth's `medium` dataset because a
+# grouped split of fewer sequences leaves only a handful of test sequences per domain. `tiny` is
+# for tests.
 DEMO_SIZES = {
     "tiny": dict(synth="tiny", epochs=2, max_train_clips=64, bootstrap=200),
     "small": dict(synth="medium", epochs=10, max_train_clips=1500, bootstrap=1000),
@@ -74,8 +79,6 @@ def _mark(folder, inputs, name=".stage.json"):
 
 def run_synth(out_dir, seed, size, log=print):
     """Synthesise DIR/data unless it is there for these inputs; True if it ran, None if skipped."""
-    from .synth import synth
-
     data = Path(out_dir) / "data"
     size = DEMO_SIZES[size]["synth"]
     inputs = {"stage": "synth", "seed": seed, "size": size}
@@ -94,8 +97,6 @@ def run_synth(out_dir, seed, size, log=print):
 def run_protocol(out_dir, cfg, data_changed=False, progress=True, log=print):
     """Train + evaluate one protocol in out_dir/<protocol>, resuming or skipping as possible;
     returns the run directory, or None when a finished run was found."""
-    from .train import train
-
     run_dir = Path(out_dir) / cfg.protocol
     inputs = {"stage": "train", "config": dataclasses.asdict(cfg)}
     if run_dir.exists() and (data_changed or not _stage_done(run_dir, inputs, ".stage-started.json")):
@@ -114,8 +115,6 @@ def run_protocol(out_dir, cfg, data_changed=False, progress=True, log=print):
 
 def _child(out_dir, cfg_dict, data_changed):
     """One protocol in a worker process; its log lines carry the protocol name."""
-    from .train import one_line_warnings
-
     one_line_warnings()
     cfg = config_mod.from_dict(cfg_dict)
 
@@ -138,11 +137,6 @@ def train_protocols(out_dir, cfgs, data_changed, jobs=2, progress=True, log=prin
             res = run_protocol(out_dir, cfg, data_changed, progress=progress, log=log)
             out[cfg.protocol] = None if res is None else round(time.time() - t0, 1)
         return out
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    from .data.datasets import load_sequences
-
     load_sequences(cfgs[0], progress=progress)  # fill the frame cache once, before the runs read it
     log(f"[demo] training {', '.join(c.protocol for c in cfgs)} in {min(jobs, len(cfgs))} parallel processes")
     # spawn, not fork: a forked child of a process that has used OpenMP threads can hang
@@ -190,8 +184,6 @@ def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=
     if any(v is not None for v in per_run.values()):
         note_time("train+evaluate (both protocols)", round(time.time() - t0, 1))
     runs = {p: out_dir / p for p in PROTOCOLS}
-    from .report import write_demo_report
-
     t0 = time.time()
     data_roots = {d: out_dir / "data" / d for d in DOMAINS}
     report = write_demo_report(out_dir, runs, data_roots, about=about_text(cfgs[0], size, seed, jobs), timings=timings)
@@ -211,16 +203,11 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     # training-config overrides as in `pedsnn train`, except those the demo sets itself (data roots,
     # protocol) and `seed`, which here is the dataset's
-    g = p.add_argument_group("config overrides (defaults: the paper's config with the demo's settings)")
-    for name in config_mod.field_types():
-        if name not in (*DOMAINS, "protocol", "seed"):
-            g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+    keys = [k for k in config_mod.field_types() if k not in (*DOMAINS, "protocol", "seed")]
+    config_mod.add_override_args(p, keys, "config overrides (defaults: the paper's config with the demo's settings)")
 
 
 def main(args):
-    from .train import one_line_warnings
-
-    one_line_warnings()
     t0 = time.time()
     res = demo(args.out, args.size, args.seed, config_mod.overrides_from_args(args), jobs=args.jobs,
                progress=not args.no_progress and sys.stderr.isatty())

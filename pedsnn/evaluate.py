@@ -1,11 +1,13 @@
-"""Test metrics per split (SPEC §4) and `pedsnn evaluate CHECKPOINT`.
+"""Test metrics per split (docs/data.md#metrics) and `pedsnn evaluate CHECKPOINT`.
 
 The best checkpoint is evaluated without class weights: the class weights only shape the training
 loss; predictions are argmax(logits) and scores are softmax probabilities of the crossing class.
 
-metrics.json (issue 2), one entry per test split `jaad`, `carla_normal`, `carla_adverse`, `combined`:
-    n, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc, pr_auc,
-    majority_baseline, confusion [[tn, fp], [fn, tp]], ci95 {accuracy: [lo, hi], f1: [lo, hi]}
+metrics.json: `protocol`, `best_epoch`, `backend` (the implementation that ran, model/backend.py),
+`leakage` (the split's audit) and `splits`, one entry per test split
+`jaad`, `carla_normal`, `carla_adverse`, `combined`:
+    n, n_sequences, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc,
+    pr_auc, majority_baseline, confusion [[tn, fp], [fn, tp]], ci95 {metric: [lo, hi] for each of them}
 plus `absent` (bool) and `notes` ({metric: why it is null or a fallback}).
 
 Documented fallbacks (never a crash):
@@ -21,29 +23,37 @@ Documented fallbacks (never a crash):
   point estimate (noted).
 """
 
-import json
 import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 from sklearn import metrics as skm
+from tqdm import tqdm
 
-from .config import DOMAINS
-from .errors import PedsnnError
+from . import config as config_mod
+from . import report
+from .config import DOMAINS, TEST_SPLITS
+from .data import manifest as manifest_mod
+from .data.datasets import make_loader, prepare
+from .errors import DataWarning, PedsnnError
+from .runs import EVAL_KEYS, load_checkpoint, model_from_checkpoint, saved_config, write_json
+from .runtime import set_threads
 
-SPLITS = (*DOMAINS, "combined")
 METRIC_KEYS = ("accuracy", "f1", "precision", "recall", "balanced_accuracy", "roc_auc", "pr_auc",
                "majority_baseline")
 
 
 # ---------------------------------------------------------------- metrics on arrays
 
-def bootstrap_ci(y_true, y_pred, groups, n_boot=1000, seed=42, level=0.95):
-    """Percentile CI of accuracy and F1, resampling groups (sequences), not clips.
+def bootstrap_ci(y_true, y_pred, groups, n_boot=1000, seed=42, level=0.95, scores=None):
+    """Percentile CIs of every metric, resampling groups (sequences), not clips.
 
-    Each resample draws as many groups as there are, with replacement, and pools their clips.
-    Works on per-group confusion counts, so 1000 resamples cost microseconds.
+    Each resample draws as many groups as there are, with replacement, and pools their clips: a
+    clip's weight is the number of times its group was drawn. Metrics of the predictions come from
+    per-group confusion counts, ROC-AUC and PR-AUC (with `scores`) from the weighted clips, so 1000
+    resamples cost milliseconds. A metric undefined in a resample (e.g. an AUC with one class drawn)
+    is left out of that metric's percentiles; one undefined in every resample is None.
     """
     y_true, y_pred = np.asarray(y_true), np.asarray(y_pred)
     _, g = np.unique(np.asarray(groups), return_inverse=True)
@@ -54,12 +64,47 @@ def bootstrap_ci(y_true, y_pred, groups, n_boot=1000, seed=42, level=0.95):
     draws = rng.integers(0, n_groups, size=(n_boot, n_groups))
     mult = np.stack([np.bincount(d, minlength=n_groups) for d in draws])  # [n_boot, n_groups]
     tn, fp, fn, tp = (mult @ counts).T
-    acc = (tp + tn) / (tn + fp + fn + tp)
-    denom = 2 * tp + fp + fn
-    f1 = np.divide(2 * tp, denom, out=np.zeros_like(denom), where=denom > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pos, neg = tp + fn, tn + fp
+        recall, specificity = tp / pos, tn / neg
+        denom = 2 * tp + fp + fn
+        values = {
+            "accuracy": (tp + tn) / (pos + neg),
+            "f1": np.divide(2 * tp, denom, out=np.zeros_like(denom), where=denom > 0),  # zero_division=0
+            "precision": np.divide(tp, tp + fp, out=np.zeros_like(tp), where=tp + fp > 0),
+            "recall": np.nan_to_num(recall),
+            # sklearn's balanced accuracy: the mean recall of the classes present
+            "balanced_accuracy": np.nanmean(np.stack([recall, specificity]), axis=0),
+            "majority_baseline": np.maximum(pos, neg) / (pos + neg),
+        }
+    if scores is not None:
+        values.update(_weighted_aucs(y_true, np.asarray(scores, np.float64), mult[:, g]))
     q = [100 * (1 - level) / 2, 100 * (1 + level) / 2]
-    return {"accuracy": [float(v) for v in np.percentile(acc, q)],
-            "f1": [float(v) for v in np.percentile(f1, q)]}
+    out = {}
+    for k, v in values.items():
+        v = v[np.isfinite(v)]
+        out[k] = [float(x) for x in np.percentile(v, q)] if len(v) else None
+    return out
+
+
+def _weighted_aucs(y, s, w):
+    """ROC-AUC and average precision (sklearn's definitions, ties included) of scores `s` for each
+    row of clip weights `w` [n_boot, n]; NaN where a row holds one class only."""
+    order = np.argsort(-s, kind="stable")
+    s, y, w = s[order], y[order], w[:, order]
+    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])  # one block per distinct score, descending
+    tp = np.add.reduceat(w * (y == 1), starts, axis=1)  # weighted positives / negatives at each score
+    fp = np.add.reduceat(w * (y == 0), starts, axis=1)
+    P, N = tp.sum(1, keepdims=True), fp.sum(1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # ROC-AUC: each positive beats the negatives with lower scores, half of the tied ones
+        below = N - np.cumsum(fp, axis=1)
+        roc = (tp * (below + 0.5 * fp)).sum(1) / (P * N)[:, 0]
+        # average precision: sum over thresholds of (recall step) x precision at that threshold
+        ctp, cfp = np.cumsum(tp, 1), np.cumsum(fp, 1)
+        ap = (tp / P * np.where(ctp + cfp > 0, ctp / (ctp + cfp), 0)).sum(1)
+    ap[(P[:, 0] == 0) | (N[:, 0] == 0)] = np.nan
+    return {"roc_auc": roc, "pr_auc": ap}
 
 
 def split_metrics(y_true, scores, groups, n_boot=1000, seed=42):
@@ -97,7 +142,8 @@ def split_metrics(y_true, scores, groups, n_boot=1000, seed=42):
         notes["recall"] = "no crossing clip in the split: recall set to 0 (zero_division=0)"
     out["majority_baseline"] = float(max(y_true.mean(), 1 - y_true.mean()))
     out["confusion"] = skm.confusion_matrix(y_true, y_pred, labels=[0, 1]).tolist()
-    out["ci95"] = bootstrap_ci(y_true, y_pred, groups, n_boot=n_boot, seed=seed)
+    out["ci95"] = bootstrap_ci(y_true, y_pred, groups, n_boot=n_boot, seed=seed, scores=scores)
+    out["n_sequences"] = len(set(groups))
     if len(set(groups)) < 2:
         notes["ci95"] = "a single sequence: the bootstrap over sequences cannot vary"
     out["notes"] = notes
@@ -105,9 +151,8 @@ def split_metrics(y_true, scores, groups, n_boot=1000, seed=42):
 
 
 def absent_split(reason):
-    out = {"n": 0, "absent": True, **{k: None for k in METRIC_KEYS}, "confusion": None,
-           "ci95": {"accuracy": None, "f1": None}, "notes": {"absent": reason}}
-    return out
+    return {"n": 0, "n_sequences": 0, "absent": True, **{k: None for k in METRIC_KEYS}, "confusion": None,
+            "ci95": {k: None for k in METRIC_KEYS}, "notes": {"absent": reason}}
 
 
 # ---------------------------------------------------------------- running a model
@@ -116,8 +161,6 @@ def absent_split(reason):
 def predict(model, data, cfg, desc=None):
     """Softmax P(crossing), labels and the mean unweighted CE loss over `data` (a Dataset, in its
     order, or a ready DataLoader)."""
-    from .data.datasets import make_loader
-
     device = torch.device(cfg.device)
     model.eval()
     if isinstance(data, torch.utils.data.DataLoader):
@@ -138,7 +181,7 @@ def predict(model, data, cfg, desc=None):
 
 
 def evaluate_model(model, test_sets, cfg, progress=True):
-    """{split: metrics} for every name in SPLITS; `test_sets` = {domain: Dataset with .seq_ids}."""
+    """{split: metrics} for every name in TEST_SPLITS; `test_sets` = {domain: Dataset with .seq_ids}."""
     splits, pooled = {}, ([], [], [])
     for domain in DOMAINS:
         ds = test_sets.get(domain)
@@ -157,23 +200,15 @@ def evaluate_model(model, test_sets, cfg, progress=True):
     return splits
 
 
-def metrics_document(cfg, best_epoch, audit, splits):
-    """The metrics.json document (shape fixed by issue 2)."""
+def metrics_document(cfg, best_epoch, audit, splits, backend):
+    """The metrics.json document (see the module docstring)."""
     return {
         "protocol": cfg.protocol,
         "best_epoch": best_epoch,
-        "leakage": {k: float(audit[k]) for k in ("test_clips_from_train_sequences",
-                                                 "test_clips_sharing_frames_with_train",
-                                                 "test_clips_adjacent_to_train")},
+        "backend": backend,
+        "leakage": {k: float(audit[k]) for k in manifest_mod.LEAKAGE},
         "splits": splits,
     }
-
-
-def write_metrics(doc, path):
-    from .atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def format_table(doc):
@@ -182,7 +217,7 @@ def format_table(doc):
              f"{'split':<14} {'n':>6} {'acc':>7} {'f1':>7} {'prec':>7} {'rec':>7} {'bal':>7} "
              f"{'auc':>7} {'major':>7}  acc 95% CI"]
     fmt = lambda v: f"{v:7.4f}" if isinstance(v, float) else f"{'-':>7}"  # noqa: E731
-    for name in SPLITS:
+    for name in TEST_SPLITS:
         m = doc["splits"][name]
         if m["absent"]:
             lines.append(f"{name:<14} {'absent':>6}")
@@ -194,59 +229,57 @@ def format_table(doc):
     return "\n".join(lines)
 
 
-def evaluate(checkpoint, out_dir=None, overrides=None, progress=True):
+def default_out_dir(checkpoint):
+    return Path(checkpoint).parent / f"evaluate-{Path(checkpoint).stem}"
+
+
+def evaluate(checkpoint, out_dir=None, overrides=None, progress=True, force=False):
     """Evaluate `checkpoint` on the test splits of its config (with `overrides`, e.g. other data
-    roots or `protocol`); writes `out_dir/metrics.json` (+ split_bars.png, confusion.png) and
-    returns the document."""
-    from . import config as config_mod
-    from .data.datasets import prepare
-    from .train import load_checkpoint, load_model, set_threads
+    roots or `protocol`); writes `out_dir/metrics.json`, its split manifest, split_bars.png and
+    confusion.png, and returns the document.
 
+    The split is made again from the data; when it differs from the one the model was trained with
+    (the data changed, or other roots or protocol), its test split may hold training sequences: that
+    is refused unless `force`, which warns loudly instead."""
     checkpoint = Path(checkpoint)
-    model, cfg = load_model(checkpoint)
-    best_epoch = int(load_checkpoint(checkpoint)["epoch"])
-    cfg = config_mod.from_dict(overrides or {}, base=cfg, source="command line")
-    set_threads(cfg)
-    model.to(torch.device(cfg.device))
-    out_dir = Path(out_dir) if out_dir else checkpoint.parent / f"evaluate-{checkpoint.stem}"
+    state = load_checkpoint(checkpoint, EVAL_KEYS)
+    cfg = config_mod.from_dict(overrides or {}, base=saved_config(state, checkpoint), source="command line")
+    set_threads(cfg.threads)
+    model, _ = model_from_checkpoint(state, checkpoint, cfg.device, cfg)
+    out_dir = Path(out_dir) if out_dir else default_out_dir(checkpoint)
+    prep = prepare(cfg, out_dir, progress=progress)
+    if prep.manifest["hash"] != state["data_hash"]:
+        what = (f"{checkpoint}: the split made now (hash {prep.manifest['hash'][:12]}) is not the one this model "
+                f"was trained with ({str(state['data_hash'])[:12]}): the data, roots or protocol changed, so "
+                "test clips may come from training sequences")
+        if not force:
+            raise PedsnnError(what + "; evaluate on the training data as it was, or pass --force to score anyway")
+        warnings.warn(what + " (--force: scores may be optimistic)", DataWarning, stacklevel=2)
     out_dir.mkdir(parents=True, exist_ok=True)
-    prep = prepare(cfg, out_dir)
+    manifest_mod.write(prep.manifest, out_dir / "split_manifest.json")
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
-    doc = metrics_document(cfg, best_epoch, prep.audit, splits)
-    write_metrics(doc, out_dir / "metrics.json")
-    from .report import plot_confusions, plot_split_bars
-
-    plot_split_bars(splits, out_dir / "split_bars.png", title=f"({cfg.protocol}, {checkpoint.name})")
-    plot_confusions(splits, out_dir / "confusion.png", title=f"{cfg.protocol} protocol, {checkpoint.name}")
+    doc = metrics_document(cfg, int(state["epoch"]), prep.audit, splits, model.backend)
+    write_json(out_dir / "metrics.json", doc)
+    report.plot_split_bars(splits, out_dir / "split_bars.png", title=f"({cfg.protocol}, {checkpoint.name})")
+    report.plot_confusions(splits, out_dir / "confusion.png", title=f"{cfg.protocol} protocol, {checkpoint.name}")
     return doc
 
 
 def _progress(it, desc):
-    if desc is None:
-        return it
-    from tqdm import tqdm
-
-    return tqdm(it, desc=desc, leave=False, dynamic_ncols=True)
+    return it if desc is None else tqdm(it, desc=desc, leave=False, dynamic_ncols=True)
 
 
 # ---------------------------------------------------------------- CLI
 
 def add_arguments(p):
-    from .config import add_override_args
-
     p.add_argument("checkpoint", help="best.pt / last.pt of a run")
     p.add_argument("--out", help="output folder (default: <checkpoint dir>/evaluate-<name>)")
-    add_override_args(p)
+    p.add_argument("--force", action="store_true",
+                   help="score even when the split differs from the training run's (warns: may be optimistic)")
+    config_mod.add_override_args(p)
 
 
 def main(args):
-    from .config import overrides_from_args
-    from .train import one_line_warnings
-
-    one_line_warnings()
-    if not Path(args.checkpoint).is_file():
-        raise PedsnnError(f"{args.checkpoint}: checkpoint not found")
-    doc = evaluate(args.checkpoint, args.out, overrides_from_args(args))
+    doc = evaluate(args.checkpoint, args.out, config_mod.overrides_from_args(args), force=args.force)
     print(format_table(doc))
-    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"evaluate-{Path(args.checkpoint).stem}"
-    print(f"wrote {out / 'metrics.json'}")
+    print(f"wrote {Path(args.out or default_out_dir(args.checkpoint)) / 'metrics.json'}")

@@ -23,8 +23,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
+from .atomic import atomic_path
+from .data import cache, dvspedx
 from .errors import PedsnnError
+from .events import io, render
+from .events.convert import ConvertParams, emulate_frames, parse_size
+from .events.sources import open_source
+from .model.stream import StreamingPredictor
+from .runs import load_model
 
 KINDS = ("auto", "dvs", "events", "rgb")
 EVENT_SUFFIXES = (".h5", ".hdf5", ".npz")
@@ -46,12 +54,10 @@ def add_arguments(p):
 
 
 def main(args):
-    import torch
-
     if args.threads < 1:
         raise PedsnnError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
-    model, cfg = load_checkpoint_model(args.checkpoint, args.device)
+    model, cfg = load_model(args.checkpoint, args.device)
     sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=args.sensor_size, seed=args.seed)
     header = ["sequence", "frame", "label", "p_crossing"] + (["latency_ms", "total_ms"] if args.stream else [])
     try:
@@ -66,8 +72,6 @@ def main(args):
         print(f"# {len(lat)} windows: model latency p50 {np.percentile(lat, 50):.2f} ms, "
               f"p99 {np.percentile(lat, 99):.2f} ms, {1000 / max(lat.mean(), 1e-9):.0f} frames/s", file=sys.stderr)
     if args.out:
-        from .atomic import atomic_path
-
         with atomic_path(args.out) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
@@ -92,25 +96,11 @@ def print_rows(model, sequences, T, args, header):
     return rows
 
 
-def load_checkpoint_model(path, device="cpu"):
-    """(ConvSNN in eval mode, Config) from a training checkpoint."""
-    from .train import load_model
-
-    model, cfg = load_model(path)
-    try:
-        model = model.to(device).eval()
-    except (RuntimeError, AssertionError) as e:
-        raise PedsnnError(f"--device {device}: not usable here ({str(e).splitlines()[0]})") from None
-    return model, cfg
-
-
 # --- running the model ---------------------------------------------------------------------------
 
 
 def stream_sequence(model, frames, T, max_frames=None):
     """Frame by frame through StreamingPredictor; `frames` yields (frame_no, label, uint8 64x64)."""
-    from .model.stream import StreamingPredictor
-
     sp = StreamingPredictor(model, T=T)
     t_prev = time.perf_counter()
     for n, (frame_no, label, frame) in enumerate(frames):
@@ -125,8 +115,6 @@ def stream_sequence(model, frames, T, max_frames=None):
 
 def batch_sequence(model, frames, T, max_frames=None, windows_per_batch=32):
     """All windows of a sequence, in batches (the streaming result without per-frame timing)."""
-    import torch
-
     items = []
     for n, item in enumerate(frames):
         if max_frames is not None and n >= max_frames:
@@ -170,8 +158,7 @@ def open_sequences(source, kind="auto", fps=None, sensor_size=None, seed=0):
 def detect_kind(path):
     if path.is_file():
         return "events" if path.suffix.lower() in EVENT_SUFFIXES else "rgb"
-    from .data.dvspedx import parse_frame_name
-
+    parse_frame_name = dvspedx.parse_frame_name
     names = [p.name for p in path.rglob("*") if p.is_file() and parse_frame_name(p.name) is not None]
     if not names:
         if any(p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp") for p in path.iterdir()):
@@ -192,8 +179,6 @@ def detect_kind(path):
 
 
 def dvs_sequences(path):
-    from .data import cache, dvspedx
-
     sources = dvspedx.discover(path, "jaad")  # the domain name only labels the ids here
     out = []
     for src in sources:
@@ -211,16 +196,6 @@ def _resize(frame):
     return frame if frame.shape == (SIZE, SIZE) else cv2.resize(frame, (SIZE, SIZE), interpolation=cv2.INTER_AREA)
 
 
-def _parse_size(text, what):
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if w < 1 or h < 1:
-            raise ValueError
-    except ValueError:
-        raise PedsnnError(f"{what}: expected WIDTHxHEIGHT, e.g. 960x540, got {text!r}") from None
-    return w, h
-
-
 def _h5_attrs(path):
     import h5py
 
@@ -233,8 +208,6 @@ def _h5_attrs(path):
 
 def event_file_frames(path, fps=None, sensor_size=None):
     """DVS frames of an event file: SOURCE rendering per interval (t_{i-1}, t_i], t_i = i / fps."""
-    from .events import io, render
-
     suffix = path.suffix.lower()
     if suffix not in EVENT_SUFFIXES:
         raise PedsnnError(f"{path}: not an event file (expected {', '.join(EVENT_SUFFIXES)})")
@@ -245,7 +218,7 @@ def event_file_frames(path, fps=None, sensor_size=None):
         raise PedsnnError(f"{path}: the event file does not state its frame rate; pass --fps")
     fps = float(fps)
     if sensor_size:
-        width, height = _parse_size(sensor_size, "--sensor-size")
+        width, height = parse_size(sensor_size, "--sensor-size")
     elif "width" in attrs and "height" in attrs:
         width, height = int(attrs["width"]), int(attrs["height"])
     elif len(events):
@@ -271,17 +244,9 @@ def event_file_frames(path, fps=None, sensor_size=None):
 
 
 def rgb_frames(path, fps=None, seed=0):
-    """RGB video / frame folder -> emulated events -> SOURCE frames, one per source frame after the first."""
-    from .events import EventEmulator, preprocess, render
-    from .events.sources import open_source
-
+    """RGB video / frame folder -> emulated events -> SOURCE frames, one per source frame after the
+    first, with the emulation of `pedsnn convert` (half the input size, the paper's parameters)."""
     src = open_source(path, fps=fps)
-    width, height = max(1, src.width // 2), max(1, src.height // 2)  # as pedsnn convert: half size
-    emu = EventEmulator(width, height, seed=seed)
-    t_prev = None
-    for i, bgr in src:
-        t = i / src.fps
-        events = emu.generate_events(preprocess(bgr, width, height), t)
-        if t_prev is not None:
-            yield i, None, _resize(render.to_source_frames(events, [t_prev, t], width, height)[0])
-        t_prev = t
+    for step in emulate_frames(src, ConvertParams(src.fps, seed=seed), path):
+        if step.dvs is not None:
+            yield step.index, None, _resize(step.dvs)

@@ -1,30 +1,28 @@
 """Markdown reports with PNG plots (matplotlib Agg): one per run, and the demo's two-protocol report.
 
-A run report (`write_run_report(run_dir)`) reads only the run directory: config.yaml,
-split_manifest.json, history.csv, metrics.json, spike_rates.json and last.pt (for the stop reason).
-The demo report (`write_demo_report`) puts the `grouped` and `paper` runs side by side, next to the
-paper's own numbers (SPEC §6), with RGB-vs-DVS strips of the dataset.
+A run report (`write_run_report(run_dir)`) reads only the run folder's files (runs.RunDir), so
+it sits below training and evaluation, which call it. The demo report (`write_demo_report`) puts the
+`grouped` and `paper` runs side by side, next to the paper's own numbers (docs/model.md#results),
+with RGB-vs-DVS strips of the dataset.
 """
 
-import json
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from .atomic import atomic_path
-from .config import DOMAINS
+from .config import DOMAINS, TEST_SPLITS
+from .data.dvspedx import parse_frame_name
+from .data.manifest import LEAKAGE
+from .runs import RunDir, read_history, read_json, stop_reason
 
 SPLIT_NAMES = {"jaad": "JAAD DVS", "carla_normal": "CARLA DVS (normal)",
                "carla_adverse": "CARLA DVS (adverse)", "combined": "Combined"}
-SPLITS = (*DOMAINS, "combined")
-# SPEC §6: the paper's test table (best checkpoint, epoch 13 of 15, val acc 0.9727)
+# the paper's test table (best checkpoint, epoch 13 of 15, val acc 0.9727)
 PAPER_TEST = {"jaad": (0.9583, 0.9695, 0.9731, 0.9659), "carla_normal": (0.9779, 0.9478, 0.9701, 0.9264),
               "carla_adverse": (0.9478, 0.8369, 0.9446, 0.7513), "combined": (0.9659, 0.9348, 0.9674, 0.9044)}
 PAPER_BEST = {"val_accuracy": 0.9727, "epoch": 13, "epochs": 15}
-LEAKAGE_NAMES = {"test_clips_from_train_sequences": "test clips whose sequence is also in training",
-                 "test_clips_sharing_frames_with_train": "test clips sharing raw frames with a training clip",
-                 "test_clips_adjacent_to_train": "test clips with an adjacent training clip"}
 
 
 def _plt():
@@ -88,7 +86,7 @@ def plot_training_curves(history, path, title=""):
 def plot_split_bars(splits, path, title=""):
     """Accuracy and F1 per test split with 95 % CI whiskers and the majority baseline as a black bar."""
     plt = _plt()
-    names = [s for s in SPLITS if not splits[s]["absent"]]
+    names = [s for s in TEST_SPLITS if not splits[s]["absent"]]
     x = np.arange(len(names))
     fig, ax = plt.subplots(figsize=(7.5, 3.8))
     for off, key, color in ((-0.18, "accuracy", "tab:blue"), (0.18, "f1", "firebrick")):
@@ -111,7 +109,7 @@ def plot_split_bars(splits, path, title=""):
 
 def plot_confusions(splits, path, title=""):
     plt = _plt()
-    names = [s for s in SPLITS if not splits[s]["absent"]]
+    names = [s for s in TEST_SPLITS if not splits[s]["absent"]]
     fig, axes = plt.subplots(1, max(len(names), 1), figsize=(3.1 * max(len(names), 1), 3.1), squeeze=False)
     for ax, s in zip(axes[0], names):
         cm = np.array(splits[s]["confusion"])
@@ -134,7 +132,7 @@ def metrics_table_md(splits):
     rows = ["| test split | n | accuracy [95% CI] | F1 [95% CI] | precision | recall | balanced acc. | ROC-AUC | PR-AUC | majority baseline |",
             "|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
     notes = []
-    for s in SPLITS:
+    for s in TEST_SPLITS:
         m = splits[s]
         if m["absent"]:
             rows.append(f"| {SPLIT_NAMES[s]} | absent | | | | | | | | |")
@@ -169,7 +167,7 @@ def leakage_md(runs):
     """`runs` = {protocol: (metrics, manifest)}: the leakage audit side by side."""
     protos = list(runs)
     rows = ["| audit | " + " | ".join(f"`{p}`" for p in protos) + " |", "|---|" + "---:|" * len(protos)]
-    for k, name in LEAKAGE_NAMES.items():
+    for k, name in LEAKAGE.items():
         rows.append(f"| {name} | " + " | ".join(f"{runs[p][0]['leakage'][k]:.1%}" for p in protos) + " |")
     rows.append("| manifest flags the split as leaky | " + " | ".join(
         "**yes**" if runs[p][1].get("leaky") else "no" for p in protos) + " |")
@@ -177,11 +175,11 @@ def leakage_md(runs):
 
 
 def paper_table_md(runs):
-    """Test table in the paper's layout (Acc, F1, Prec, Rec) for each protocol beside SPEC §6."""
+    """Test table in the paper's layout (Acc, F1, Prec, Rec) for each protocol beside the paper's."""
     protos = list(runs)
     rows = ["| Test split | source | Acc. | F1 | Prec. | Rec. | majority baseline | n |",
             "|---|---|---:|---:|---:|---:|---:|---:|"]
-    for s in SPLITS:
+    for s in TEST_SPLITS:
         for i, p in enumerate(protos):
             m = runs[p]["splits"][s]
             first = SPLIT_NAMES[s] if i == 0 else ""
@@ -243,36 +241,20 @@ def manifest_md(manifest):
 
 # ---------------------------------------------------------------- run report
 
-def _read_json(path, default=None):
-    path = Path(path)
-    return json.loads(path.read_text()) if path.is_file() else default
-
-
-def _stop_reason(run_dir):
-    from .train import load_checkpoint
-    from .errors import PedsnnError
-
-    try:
-        return load_checkpoint(Path(run_dir) / "last.pt").get("early_stop", {}).get("stopped")
-    except PedsnnError:
-        return None
-
-
 def write_run_report(run_dir):
     """report.md + training_curves.png, split_bars.png, confusion.png in `run_dir`."""
-    from .train import read_history
-
-    run_dir = Path(run_dir)
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    history = read_history(run_dir / "history.csv")
-    metrics = _read_json(run_dir / "metrics.json")
-    manifest = _read_json(run_dir / "split_manifest.json", {})
-    rates = _read_json(run_dir / "spike_rates.json", {})
-    stop = _stop_reason(run_dir)
+    run = RunDir(run_dir)
+    run_dir = run.root
+    cfg = yaml.safe_load(run.config.read_text())
+    history = read_history(run.history)
+    metrics = read_json(run.metrics)
+    manifest = read_json(run.manifest, {})
+    rates = read_json(run.spike_rates, {})
+    stop = stop_reason(history, cfg["epochs"], cfg["early_stop_patience"], cfg["early_stop_delta"])
     tag = f"(`{cfg['protocol']}` protocol)"
-    plot_training_curves(history, run_dir / "training_curves.png", title=f"({cfg['protocol']})")
-    plot_split_bars(metrics["splits"], run_dir / "split_bars.png", title=f"({cfg['protocol']}, best epoch {metrics['best_epoch']})")
-    plot_confusions(metrics["splits"], run_dir / "confusion.png", title=f"{cfg['protocol']} protocol, best checkpoint")
+    plot_training_curves(history, run.png("training_curves"), title=f"({cfg['protocol']})")
+    plot_split_bars(metrics["splits"], run.png("split_bars"), title=f"({cfg['protocol']}, best epoch {metrics['best_epoch']})")
+    plot_confusions(metrics["splits"], run.png("confusion"), title=f"{cfg['protocol']} protocol, best checkpoint")
     roots = ", ".join(f"{d}=`{cfg[d]}`" for d in DOMAINS if cfg.get(d)) or "none"
     md = [f"# Run report {tag}", "",
           f"Run directory `{run_dir}`. Data roots: {roots}. Epochs ≤ {cfg['epochs']}, batch {cfg['batch_size']}, "
@@ -290,17 +272,15 @@ def write_run_report(run_dir):
     if rates:
         md += ["## Spike rates (best checkpoint, mean spikes per neuron per timestep)", "",
                spike_rates_md({cfg["protocol"]: rates}), ""]
-    with atomic_path(run_dir / "report.md") as tmp:
+    with atomic_path(run.report) as tmp:
         Path(tmp).write_text("\n".join(md))
-    return run_dir / "report.md"
+    return run.report
 
 
 # ---------------------------------------------------------------- dataset strips
 
 def find_sequences(root):
     """{sequence folder: sorted [(N, label, path)]} for DVS-PedX frames `{N}-{Y}.png|jpg` under root."""
-    from .data.dvspedx import parse_frame_name
-
     seqs = {}
     for p in Path(root).rglob("*"):
         f = parse_frame_name(p.name)
@@ -406,17 +386,16 @@ def findings_md(runs):
 
 def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
     """out_dir/report.md putting the runs in `run_dirs` ({protocol: dir}) side by side."""
-    from .train import read_history
-
     out_dir = Path(out_dir)
     runs, manifests, histories, rates, stops = {}, {}, {}, {}, {}
     for p, d in run_dirs.items():
-        d = Path(d)
-        runs[p] = _read_json(d / "metrics.json")
-        manifests[p] = _read_json(d / "split_manifest.json", {})
-        histories[p] = read_history(d / "history.csv")
-        rates[p] = _read_json(d / "spike_rates.json", {})
-        stops[p] = _stop_reason(d)
+        run = RunDir(d)
+        runs[p] = read_json(run.metrics)
+        manifests[p] = read_json(run.manifest, {})
+        histories[p] = read_history(run.history)
+        rates[p] = read_json(run.spike_rates, {})
+        cfg = yaml.safe_load(run.config.read_text())
+        stops[p] = stop_reason(histories[p], cfg["epochs"], cfg["early_stop_patience"], cfg["early_stop_delta"])
     strips = []
     for domain, root in data_roots.items():
         png = out_dir / f"strip_{domain}.png"
@@ -429,7 +408,7 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
         md += ["Wall time per stage (measured when the stage ran): " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
                + f"; total {sum(timings.values()) / 60:.1f} min.", ""]
     md += ["## Side by side", "", "| | " + " | ".join(f"`{p}`" for p in runs) + " |", "|---|" + "---:|" * len(runs)]
-    for s in SPLITS:
+    for s in TEST_SPLITS:
         md.append(f"| {SPLIT_NAMES[s]} accuracy (majority baseline) | " + " | ".join(
             "absent" if runs[p]["splits"][s]["absent"] else
             f"{runs[p]['splits'][s]['accuracy']:.4f} ({runs[p]['splits'][s]['majority_baseline']:.4f})" for p in runs) + " |")
@@ -439,7 +418,7 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
            "of the split; `grouped` keeps whole sequences on one side, so no frame of a test sequence is seen in training. "
            "The difference between the two columns shows how optimistic a clip-level split is on this data.", "",
            "## Leakage audit", "", leakage_md({p: (runs[p], manifests[p]) for p in runs}), ""]
-    synth_summary = _read_json(Path(next(iter(data_roots.values()))).parent / "synth.json") if data_roots else None
+    synth_summary = read_json(Path(next(iter(data_roots.values()))).parent / "synth.json") if data_roots else None
     if strips or synth_summary:
         md += ["## The data: RGB frames and their DVS frames, per domain and class", ""]
     if synth_summary:
@@ -447,7 +426,7 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
     if strips:
         md += [f"![{SPLIT_NAMES.get(d, d)}]({f})\n" for d, f in strips]
     md += ["## Test results in the paper's layout", "",
-           f"Best checkpoint of each run, evaluated without class weights. The paper's numbers (SPEC §6) are for its "
+           f"Best checkpoint of each run, evaluated without class weights. The paper's numbers (the paper) are for its "
            f"real data (best val acc {PAPER_BEST['val_accuracy']} at epoch {PAPER_BEST['epoch']} of "
            f"{PAPER_BEST['epochs']}, clip-level split); they are a reference for the shape of the table, not a target "
            f"for the synthetic demo data.", "", paper_table_md(runs), ""]

@@ -57,3 +57,31 @@ def test_malformed_yaml_is_one_clear_error(tmp_path):
         config.load(p)
     with pytest.raises(PedsnnError, match="not found"):
         config.load(tmp_path / "missing.yaml")
+
+
+def test_every_key_has_one_line_of_help_with_its_default(capsys):
+    from pedsnn.cli import main
+
+    assert set(config.HELP) == set(config.field_types())
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--weight-decay V AdamW weight decay (default 0.0001)" in out
+    assert "--loss-norm V" in out and "(default weights)" in out
+
+
+def test_the_papers_loss_normalisation_divides_by_the_batch():
+    import torch
+
+    from pedsnn.train import class_weighted_loss
+
+    w = torch.tensor([0.8949, 1.1331], dtype=torch.float64)
+    logits = torch.tensor([[2.0, -1.0], [0.5, 0.5], [-1.0, 1.5]], dtype=torch.float64)
+    y = torch.tensor([0, 1, 1])
+    nll = -torch.log_softmax(logits, 1)[torch.arange(3), y]
+    paper = (w[y] * nll).sum() / 3  # the paper's equation: (1/B) sum_i w_{y_i} CE_i
+    pytorch = (w[y] * nll).sum() / w[y].sum()
+    assert class_weighted_loss(w, "batch")(logits, y).item() == pytest.approx(paper.item(), rel=1e-12)
+    assert class_weighted_loss(w, "weights")(logits, y).item() == pytest.approx(pytorch.item(), rel=1e-12)
+    with pytest.raises(PedsnnError, match="loss_norm"):
+        config.from_dict({"loss_norm": "mean"})

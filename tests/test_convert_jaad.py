@@ -1,5 +1,5 @@
 """Converting a JAAD root: a fake root from real JAAD 2.0 annotation XMLs plus tiny generated clips
-(mp4) or frame folders (png); labels per SPEC §3 in the frame names; mismatches are clear errors."""
+(mp4) or frame folders (png); labels (docs/data.md#jaad) in the frame names; mismatches are clear errors."""
 
 import json
 import shutil
@@ -76,6 +76,7 @@ def test_jaad_clips_become_labelled_dvs_pedx_sequences(tmp_path, capsys, annotat
         assert s.labels.tolist() == labels[1:].tolist()  # DVS frame N carries the label of frame N
         m = json.loads((out / vid / "manifest.json").read_text())
         assert m["params"]["size"] == [32, 18]  # half the input by default
+        assert m["params"]["empty_filter"] is True  # the paper's JAAD pipeline filters empty frames
         assert abs(m["params"]["fps"] - 29.97) < 1e-3  # the clip's own rate
         assert m["counts"]["events"] > 0 and m["input"]["labels"]["source"].endswith(f"{vid}.xml")
         assert m["input"]["labels"]["weather"] in ("clear", "cloudy", "rain", "snow")
@@ -92,6 +93,10 @@ def test_jaad_images_folders_use_29_97_fps(tmp_path, capsys, annotations):
     assert s.name == "video_0207" and s.numbers.tolist() == list(range(1, 20)) and s.labels.sum() == 0
     m = json.loads((tmp_path / "out" / "video_0207" / "manifest.json").read_text())
     assert m["params"]["fps"] == JAAD_FPS and m["params"]["size"] == [16, 9] and m["input"]["kind"] == "frames"
+    rc, _, err = run_convert(capsys, root, tmp_path / "out2", "--size", "16x9", "--max-frames", "20", "--no-empty-filter")
+    assert rc == 0, err
+    m = json.loads((tmp_path / "out2" / "video_0207" / "manifest.json").read_text())
+    assert m["params"]["empty_filter"] is False
 
 
 def test_clip_without_annotation_is_refused(tmp_path, capsys, annotations):

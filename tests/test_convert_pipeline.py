@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from helpers import SHARED, need, run_convert
 
-from pedsnn.convert import convert_sequence, read_labels_csv
+from pedsnn.convert import read_labels_csv
 from pedsnn.data.cache import load
 from pedsnn.data.dvspedx import discover
 from pedsnn.errors import PedsnnError
+from pedsnn.events.convert import ConvertParams, EventWriter, convert_sequence
+from pedsnn.events.emulate import EmulatorParams
 from pedsnn.events.io import read_h5
 from pedsnn.events.render import to_source_frames
 
@@ -100,7 +102,7 @@ def test_frame_folder_needs_fps_and_rejects_zero_or_negative(tmp_path, capsys):
         rc, _, err = run_convert(capsys, folder, tmp_path / "out", "--fps", fps)
         assert rc == 1 and "fps must be positive" in err
     with pytest.raises(PedsnnError, match="fps must be positive"):
-        convert_sequence(moving_frames(3), 0, tmp_path / "api")
+        convert_sequence(moving_frames(3), tmp_path / "api", ConvertParams(0))
     assert not (tmp_path / "out").exists() and not (tmp_path / "api").exists()
 
 
@@ -142,18 +144,18 @@ def test_frames_of_changing_size_and_non_increasing_indices_are_refused(tmp_path
     frames = moving_frames(5)
     frames[3] = cv2.resize(frames[3], (40, 32))
     with pytest.raises(PedsnnError, match="frame 3 is 40x32, earlier frames are 48x32"):
-        convert_sequence(frames, 10, tmp_path / "a")
+        convert_sequence(frames, tmp_path / "a", ConvertParams(10))
     pairs = [(0, frames[0]), (1, frames[1]), (1, frames[2])]
     with pytest.raises(PedsnnError, match="frame index 1 after 1: timestamps must increase"):
-        convert_sequence(pairs, 10, tmp_path / "b")
+        convert_sequence(pairs, tmp_path / "b", ConvertParams(10))
     with pytest.raises(PedsnnError, match="at least 2 readable frames"):
-        convert_sequence(frames[:1], 10, tmp_path / "c")
+        convert_sequence(frames[:1], tmp_path / "c", ConvertParams(10))
     assert list(tmp_path.iterdir()) == []  # atomic: nothing, not even a temporary
 
 
 def test_empty_filter_drops_still_frames_leaving_gaps(tmp_path):
     frames = moving_frames(10, still=(5, 6))
-    m = convert_sequence(frames, 10, tmp_path / "seq", size=(48, 32), seed=1, empty_filter=True, labels=[0] * 5 + [1] * 5)
+    m = convert_sequence(frames, tmp_path / "seq", ConvertParams(10, (48, 32), seed=1, empty_filter=True), [0] * 5 + [1] * 5)
     [src] = discover(tmp_path, "jaad")
     assert src.numbers.tolist() == [1, 2, 3, 4, 7, 8, 9]
     assert src.labels.tolist() == [0, 0, 0, 0, 1, 1, 1]
@@ -162,19 +164,19 @@ def test_empty_filter_drops_still_frames_leaving_gaps(tmp_path):
 
 def test_api_summary_keep_rgb_and_seeded_reproducibility(tmp_path):
     frames = moving_frames(6)
-    a = convert_sequence(frames, 30, tmp_path / "a", seed=3, keep_rgb=True, emulator_params={"pos_thres": 0.2})
-    b = convert_sequence(iter(frames), 30, tmp_path / "b", seed=3, emulator_params={"pos_thres": 0.2})
+    emulator = EmulatorParams(pos_thres=0.2)
+    a = convert_sequence(frames, tmp_path / "a", ConvertParams(30, emulator=emulator, seed=3, keep_rgb=True))
+    b = convert_sequence(iter(frames), tmp_path / "b", ConvertParams(30, emulator=emulator, seed=3))
     assert a["params"]["size"] == [24, 16] and a["params"]["emulator"]["pos_thres"] == 0.2
     assert a["counts"]["events"] == b["counts"]["events"] > 0
     assert np.array_equal(read_h5(tmp_path / "a" / "events.h5"), read_h5(tmp_path / "b" / "events.h5"))
     assert sorted(p.name for p in (tmp_path / "a" / "rgb").iterdir())[:2] == ["rgb_000000.jpg", "rgb_000001.jpg"]
     assert [s.name for s in discover(tmp_path, "jaad")] == ["a", "b"]  # rgb/ is not a sequence
-    with pytest.raises(PedsnnError, match="unknown emulator parameter"):
-        convert_sequence(frames, 30, tmp_path / "c", emulator_params={"threshold": 0.2})
+    with pytest.raises(TypeError, match="threshold"):
+        EmulatorParams(threshold=0.2)
 
 
 def test_event_writer_appends_blocks_in_the_io_layout(tmp_path):
-    from pedsnn.convert import EventWriter
     from pedsnn.events.emulate import EVENT_DTYPE
 
     rng = np.random.default_rng(0)
@@ -191,3 +193,17 @@ def test_event_writer_appends_blocks_in_the_io_layout(tmp_path):
     events, frame_idx = read_h5(tmp_path / "e.h5", with_frame_idx=True)
     assert np.array_equal(events, np.concatenate(blocks)) and frame_idx.tolist() == list(range(0, 42, 7))
     assert w.n_events == 35
+
+
+def test_other_inputs_keep_every_frame_by_default_and_the_paper_emulator_is_reachable(tmp_path, capsys):
+    # dark frames (below 20 DN): where v2e's lin-log and the paper's ln(I + 1e-3) differ
+    folder = write_folder(tmp_path / "clip", [f // 15 for f in moving_frames(8, still=(4, 5))])
+    for opts, name in (([], "v2e"), (["--empty-filter", "--emulator-model", "paper"], "paper")):
+        rc, _, err = run_convert(capsys, folder, tmp_path / name, "--fps", 10, *opts)
+        assert rc == 0, err
+    m_v2e = json.loads((tmp_path / "v2e" / "clip" / "manifest.json").read_text())
+    m_paper = json.loads((tmp_path / "paper" / "clip" / "manifest.json").read_text())
+    assert m_v2e["params"]["empty_filter"] is False and m_v2e["counts"]["empty_removed"] == 0
+    assert m_paper["params"]["empty_filter"] is True and m_paper["counts"]["empty_removed"] == 2
+    assert (m_v2e["params"]["emulator"]["model"], m_paper["params"]["emulator"]["model"]) == ("v2e", "paper")
+    assert m_v2e["counts"]["events"] != m_paper["counts"]["events"]

@@ -49,11 +49,12 @@ def test_grouped_protocol_test_clips_never_meet_training_frames(long_dataset, ca
 
 def test_audit_of_a_split_manifest_matches_the_run(long_dataset, tmp_path, capsys):
     from pedsnn.config import Config
-    from pedsnn.data.datasets import plan, write_manifest
+    from pedsnn.data import manifest
+    from pedsnn.data.datasets import plan
 
     _, roots = long_dataset
     _, _, _, m = plan(Config(protocol="paper", carla_normal=roots["carla_normal"]))
-    write_manifest(m, tmp_path / "split_manifest.json")
+    manifest.write(m, tmp_path / "split_manifest.json")
     rc, out, _ = _audit(capsys, str(tmp_path / "split_manifest.json"), "--out", str(tmp_path / "a.json"))
     assert rc == 0 and "carla_normal" in out
     assert json.loads((tmp_path / "a.json").read_text())["audit"] == m["audit"]
@@ -75,12 +76,13 @@ def test_audit_reports_bad_inputs_in_one_line(tmp_path, capsys):
 
 def test_edited_manifest_is_detected(long_dataset, tmp_path, capsys):
     from pedsnn.config import Config
-    from pedsnn.data.datasets import plan, write_manifest
+    from pedsnn.data import manifest
+    from pedsnn.data.datasets import plan
 
     _, roots = long_dataset
     _, _, _, m = plan(Config(jaad=roots["jaad"]))
     seq = next(iter(m["assignment"]["jaad"]["test"]))
     m["assignment"]["jaad"]["train"][seq] = m["assignment"]["jaad"]["test"][seq]
-    write_manifest(m, tmp_path / "m.json")
+    manifest.write(m, tmp_path / "m.json")
     rc, _, err = _audit(capsys, str(tmp_path / "m.json"))
     assert rc == 1 and "does not match the manifest's hash" in err

@@ -106,10 +106,13 @@ def test_eval_datasets_keep_table_order_and_expose_sequence_ids(prep):
     assert set(p.test) == {"jaad", "carla_normal", "carla_adverse"}
 
 
-def test_manifest_and_audit_are_written_to_the_run_dir(prep):
+def test_prepare_returns_the_manifest_and_writes_nothing_in_the_run_dir(prep):
+    # the run folder's files are training's to write, after it has checked a resume (train.py)
     _, p, base = prep
-    m = json.loads((base / "runs" / "r1" / "split_manifest.json").read_text())
-    assert m["hash"] == p.manifest["hash"] and m["protocol"] == "grouped" and m["leaky"] is False
+    assert not (base / "runs" / "r1").exists()
+    m = p.manifest
+    assert m["format"] == "pedsnn-split-manifest/1" and len(m["hash"]) == 64
+    assert m["protocol"] == "grouped" and m["leaky"] is False
     assert set(p.audit) == {"test_clips_from_train_sequences", "test_clips_sharing_frames_with_train",
                             "test_clips_adjacent_to_train"}
     assert p.audit["test_clips_sharing_frames_with_train"] == 0.0

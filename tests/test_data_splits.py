@@ -13,7 +13,7 @@ from pedsnn.config import Config
 from pedsnn.data import splits
 from pedsnn.data.clips import ClipTable, make_clips
 from pedsnn.data.datasets import plan
-from pedsnn.errors import PedsnnError
+from pedsnn.errors import DataWarning, PedsnnError
 
 
 def _seqs(domain, n_seq, n_frames, onset_every=2, names="seq_{:03d}"):
@@ -34,7 +34,7 @@ def test_paper_protocol_is_stratified_70_15_15_at_clip_level():
     table, idx, info = _split(_seqs("jaad", 20, 100), protocol="paper")
     n = len(table)
     assert sorted(np.concatenate(list(idx.values())).tolist()) == list(range(n))
-    for name, r in zip(splits.SPLITS, (0.7, 0.15, 0.15)):
+    for name, r in zip(splits.PARTS, (0.7, 0.15, 0.15)):
         assert abs(len(idx[name]) / n - r) < 0.01
         assert abs(table.label[idx[name]].mean() - table.label.mean()) < 0.02
     assert info["methods"] == {"jaad": "paper"}
@@ -53,7 +53,7 @@ def test_grouped_protocol_keeps_each_sequence_on_one_side_near_70_15_15():
     table, idx, info = _split(_seqs("carla_adverse", 40, 60) + _seqs("jaad", 30, 80, onset_every=3))
     for d in ("carla_adverse", "jaad"):
         side = {}
-        for name in splits.SPLITS:
+        for name in splits.PARTS:
             rows = idx[name][table.domain[idx[name]] == d]
             for s in set(table.seq[rows].tolist()):
                 assert side.setdefault(s, name) == name
@@ -116,7 +116,7 @@ def test_jaad_official_split_lists_map_video_folders(tmp_path):
     (ids / "test.txt").write_text("video_0005\nvideo_0099\n")
     seqs = _seqs("jaad", 6, 40, names="video_{:04d}")[1:] + _seqs("jaad", 7, 40, names="video_{:04d}")[6:]
     table, idx, info = _split(seqs, protocol="paper", jaad_split="official", jaad_split_ids=str(tmp_path / "split_ids"))
-    by = {n: sorted({seqs[s].id for s in table.seq[idx[n]]}) for n in splits.SPLITS}
+    by = {n: sorted({seqs[s].id for s in table.seq[idx[n]]}) for n in splits.PARTS}
     assert by == {"train": ["jaad/video_0001", "jaad/video_0002", "jaad/video_0003"], "val": ["jaad/video_0004"],
                   "test": ["jaad/video_0005"]}
     assert info["unassigned"] == {"jaad": ["jaad/video_0006"]} and info["methods"] == {"jaad": "official"}
@@ -147,9 +147,11 @@ def test_manifest_has_ids_counts_hash_and_reproduces_from_disk(tmp_path):
     _, _, _, m2 = plan(make_cfg(tmp_path, roots))
     assert m["hash"] == m2["hash"] and len(m["hash"]) == 64 and m["leaky"] is False
     d = m["domains"]["carla_normal"]
-    assert sum(d[n]["clips"] for n in splits.SPLITS) == len(table) == 8 * 6
-    assert sorted(sum((d[n]["sequences"] for n in splits.SPLITS), [])) == [f"carla_normal/seq_{i:03d}" for i in range(8)]
-    table2, idx2 = splits.table_from_manifest(m)
+    assert sum(d[n]["clips"] for n in splits.PARTS) == len(table) == 8 * 6
+    assert sorted(sum((d[n]["sequences"] for n in splits.PARTS), [])) == [f"carla_normal/seq_{i:03d}" for i in range(8)]
+    from pedsnn.data import manifest
+
+    table2, idx2 = manifest.to_table(m)
     assert splits.leakage_audit(table2, idx2)[0] == m["audit"]
     _, _, _, m3 = plan(make_cfg(tmp_path, roots, protocol="paper"))
     assert m3["leaky"] is True and m3["hash"] != m["hash"]
@@ -159,11 +161,11 @@ def test_paper_protocol_warns_about_leakage_in_prepare(tmp_path):
     from pedsnn.data.datasets import prepare
 
     roots = {"carla_normal": str(write_domain(tmp_path / "cn", n_seq=6, n_frames=30))}
-    with pytest.warns(splits.DataWarning, match="share frames with a training clip"):
+    with pytest.warns(DataWarning, match="share frames with a training clip"):
         prep = prepare(make_cfg(tmp_path, roots, protocol="paper"), run_dir=tmp_path / "runs" / "r", progress=False)
-    assert prep.manifest["leaky"] is True and (tmp_path / "runs" / "r" / "split_manifest.json").exists()
+    assert prep.manifest["leaky"] is True and prep.manifest["warnings"][-1].startswith("protocol 'paper' splits clips")
     with warnings.catch_warnings():
-        warnings.simplefilter("error", splits.DataWarning)
+        warnings.simplefilter("error", DataWarning)
         prepare(make_cfg(tmp_path, roots), progress=False)  # grouped: no warning
 
 
@@ -181,6 +183,6 @@ def test_real_jaad_official_split_lists_assign_every_listed_video(tmp_path):
     table, idx, info = _split(seqs, jaad_split="official", jaad_split_ids=str(tmp_path / "split_ids" / "all_videos"))
     assert info["unassigned"] == {"jaad": []}
     all_lists = splits.read_official_lists(tmp_path / "split_ids" / "all_videos")
-    for name in splits.SPLITS:
+    for name in splits.PARTS:
         assert {seqs[s].id.split("/")[1] for s in table.seq[idx[name]]} == all_lists[name]
     assert sum(map(len, lists.values())) < 346  # the default lists leave some videos out

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from pedsnn import config
-from pedsnn.evaluate import SPLITS, absent_split, bootstrap_ci, metrics_document, split_metrics
+from pedsnn.config import TEST_SPLITS as SPLITS
+from pedsnn.evaluate import absent_split, bootstrap_ci, metrics_document, split_metrics
 
 SPLIT_KEYS = {"n", "accuracy", "f1", "precision", "recall", "balanced_accuracy", "roc_auc", "pr_auc",
               "majority_baseline", "confusion", "ci95"}
@@ -84,15 +85,57 @@ def test_bootstrap_is_seeded():
     assert bootstrap_ci(y, p, g, 200, seed=3) != bootstrap_ci(y, p, g, 200, seed=4)
 
 
-def test_metrics_document_has_the_issue_2_shape():
+def test_metrics_document_has_the_issue_2_shape_and_records_the_backend():
     cfg = config.Config()
     audit = {"test_clips_from_train_sequences": 0.0, "test_clips_sharing_frames_with_train": 0.0,
              "test_clips_adjacent_to_train": 0.0, "extra": 1}
     splits = {s: absent_split("none") for s in SPLITS}
-    doc = metrics_document(cfg, 3, audit, splits)
-    assert set(doc) == {"protocol", "best_epoch", "leakage", "splits"}
-    assert doc["protocol"] == "grouped" and doc["best_epoch"] == 3
+    doc = metrics_document(cfg, 3, audit, splits, "torch")
+    assert set(doc) == {"protocol", "best_epoch", "backend", "leakage", "splits"}
+    assert doc["protocol"] == "grouped" and doc["best_epoch"] == 3 and doc["backend"] == "torch"
     assert set(doc["leakage"]) == {"test_clips_from_train_sequences", "test_clips_sharing_frames_with_train",
                                    "test_clips_adjacent_to_train"}
     assert set(doc["splits"]) == {"jaad", "carla_normal", "carla_adverse", "combined"}
     json.dumps(doc)
+
+
+def test_every_metric_gets_a_sequence_bootstrap_ci_and_the_aucs_match_sklearn_per_resample():
+    from sklearn import metrics as skm
+
+    from pedsnn.evaluate import METRIC_KEYS, _weighted_aucs
+
+    rng = np.random.default_rng(0)
+    n = 120
+    y = rng.integers(0, 2, n)
+    s = np.clip(y * 0.3 + rng.random(n) * 0.7, 0, 1).round(2)  # rounded: ties, as sklearn must handle
+    g = rng.integers(0, 15, n)
+    m = split_metrics(y, s, g, n_boot=300, seed=1)
+    assert set(m["ci95"]) == set(METRIC_KEYS) and m["n_sequences"] == 15
+    for k in METRIC_KEYS:
+        lo, hi = m["ci95"][k]
+        assert lo <= m[k] + 1e-12 and m[k] <= hi + 1e-12, k
+    # the vectorised weighted AUCs are sklearn's with the resample's multiplicities as weights
+    w = rng.integers(0, 3, size=(5, n)).astype(float)
+    aucs = _weighted_aucs(y, s.astype(float), w)
+    for row, roc, ap in zip(w, aucs["roc_auc"], aucs["pr_auc"]):
+        assert roc == pytest.approx(skm.roc_auc_score(y, s, sample_weight=row), abs=1e-12)
+        assert ap == pytest.approx(skm.average_precision_score(y, s, sample_weight=row), abs=1e-12)
+
+
+def test_accuracy_and_f1_intervals_keep_their_draws_when_more_metrics_are_bootstrapped():
+    # the same resamples as before the other metrics were added: pinned values of a fixed case
+    y = [0, 0, 1, 1, 0, 1, 1, 0, 1, 0]
+    p = [0, 1, 1, 1, 0, 0, 1, 0, 1, 1]
+    g = [0, 0, 1, 1, 2, 2, 3, 3, 4, 4]
+    ci = bootstrap_ci(y, p, g, 200, seed=3)
+    tn_fp_fn_tp = np.zeros((5, 4))
+    np.add.at(tn_fp_fn_tp, (np.array(g), 2 * np.array(y) + np.array(p)), 1)
+    draws = np.random.default_rng(3).integers(0, 5, size=(200, 5))
+    mult = np.stack([np.bincount(d, minlength=5) for d in draws])
+    tn, fp, fn, tp = (mult @ tn_fp_fn_tp).T
+    assert ci["accuracy"] == [float(v) for v in np.percentile((tp + tn) / 10, [2.5, 97.5])]
+
+
+def test_single_class_split_has_no_auc_interval():
+    m = split_metrics([1, 1, 1], [0.2, 0.7, 0.9], ["a", "b", "c"], n_boot=50)
+    assert m["ci95"]["roc_auc"] is None and m["ci95"]["pr_auc"] is None and m["ci95"]["accuracy"] is not None

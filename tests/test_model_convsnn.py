@@ -5,6 +5,7 @@ import torch
 
 from pedsnn import config
 from pedsnn.model.convsnn import ConvSNN
+from pedsnn.model.lif import LIFParams
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -42,19 +43,22 @@ def test_init_kaiming_convs_xavier_linears_zero_biases():
 def test_forward_gives_two_logits_per_clip_in_both_paths_and_modes():
     torch.manual_seed(0)
     x = torch.rand(2, 3, 1, 64, 64)
-    for fast in (True, False):
-        m = ConvSNN(fast=fast)
+    for backend in ("auto", "torch", "reference"):
+        m = ConvSNN(backend=backend)
         for train in (True, False):
             m.train(train)
             y = m(x)
             assert y.shape == (2, 2) and torch.isfinite(y).all()
 
 
-def test_from_config_takes_the_neuron_fields():
-    cfg = config.from_dict({"tau": 3.0, "v_th": 0.4, "v_leak": 0.1, "surrogate_scale": 0.5, "fast": False})
+def test_from_config_takes_the_neuron_fields_and_the_backend():
+    cfg = config.from_dict({"tau": 3.0, "v_th": 0.4, "v_leak": 0.1, "surrogate_scale": 0.5, "backend": "reference"})
     m = ConvSNN.from_config(cfg)
-    assert (m.tau, m.v_th, m.v_leak, m.surrogate_scale, m.fast) == (3.0, 0.4, 0.1, 0.5, False)
-    assert ConvSNN.from_config(config.Config()).fast is True
+    assert m.lif == LIFParams(3.0, 0.4, 0.1, 0.5) and m.backend == "reference"
+    assert ConvSNN.from_config(config.Config()).backend in ("cpp", "torch")  # auto resolves to one of them
+    # configs saved before the backend key: fast: false meant the reference loop
+    assert config.from_dict({"fast": False}).backend == "reference"
+    assert config.from_dict({"fast": True}).backend == "auto"
 
 
 def test_wrong_input_shape_is_rejected():
@@ -77,8 +81,8 @@ def test_spike_rates_report_every_layer_and_leave_bn_state_alone():
 
 
 def test_state_dict_loads_across_fast_and_reference():
-    a = ConvSNN(fast=True)
-    b = ConvSNN(fast=False)
+    a = ConvSNN(backend="auto")
+    b = ConvSNN(backend="reference")
     b.load_state_dict(a.state_dict())
     x = torch.rand(1, 3, 1, 64, 64)
     a.eval(), b.eval()

@@ -2,16 +2,20 @@
 outputs, parameter gradients and BN running statistics, in train and in eval mode."""
 
 import copy
+import sys
 
 import pytest
 import torch
 
+from pedsnn.model import backend as backends
 from pedsnn.model import convsnn, fused
 from pedsnn.model.bench import float64_differences
 from pedsnn.model.convsnn import ConvSNN
+from pedsnn.model.lif import LIFParams
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
+BACKEND = "auto"  # set by the fixture: the backend of the models under test
 
 
 @pytest.fixture(autouse=True, params=["cpp", "torch"])
@@ -19,15 +23,15 @@ def backend(request, monkeypatch):
     """Every test runs with the C++ kernels (when they compile here) and with the pure-PyTorch path."""
     if request.param == "cpp" and fused.extension() is None:
         pytest.skip("C++ kernels unavailable here (no compiler or ninja); the torch backend is tested")
-    monkeypatch.setattr(fused, "ENABLED", request.param == "cpp")
+    monkeypatch.setattr(sys.modules[__name__], "BACKEND", request.param)
     return request.param
 
 TOL = 1e-10
 
 
-def randomised_model(seed=0, **kw):
+def randomised_model(seed=0, lif=LIFParams()):
     torch.manual_seed(seed)
-    m = ConvSNN(**kw).double()
+    m = ConvSNN(lif, backend=BACKEND).double()
     with torch.no_grad():  # negative gammas exercise the sign flip of the BN+pool node
         for bn in (m.bn1, m.bn2, m.bn3, m.bn_fc):
             bn.weight.uniform_(-1.5, 1.5)
@@ -75,8 +79,8 @@ def test_fast_path_equals_reference_in_float64(train, backend):
     ref = copy.deepcopy(fast)
     d = run_both(fast, ref, clips(3, 4), train)
     assert d["logits"] <= TOL and d["grads"] <= TOL and d["buffers"] <= TOL, d
-    if train:  # the backend under test really ran (the fast path's spikes on the train-mode forward)
-        assert fused.usable(clips(1, 1)) == (backend == "cpp")
+    assert fast.backend == backend  # the backend under test really ran
+    assert backends.kernels_apply(fast.backend, clips(1, 1)) == (backend == "cpp")
     # the spikes really differ between clips (the check is not vacuous)
     assert fast.spike_rates(clips(3, 4)).get("lif3", 0) > 0
 
@@ -120,7 +124,7 @@ def test_running_statistics_are_updated_once_per_timestep():
 
 
 def test_other_neuron_parameters_and_cumulative_bn_momentum():
-    fast = randomised_model(seed=3, tau=3.0, v_th=0.3, v_leak=0.1)
+    fast = randomised_model(seed=3, lif=LIFParams(tau=3.0, v_th=0.3, v_leak=0.1))
     for bn in (fast.bn1, fast.bn2, fast.bn3, fast.bn_fc):
         bn.momentum = None  # nn.BatchNorm's cumulative moving average
     ref = copy.deepcopy(fast)

@@ -1,44 +1,47 @@
-"""The optional C++ kernels (pedsnn/model/fused.py): silent fallback to the torch path when they
-cannot be built, and where they apply."""
+"""The optional C++ kernels (pedsnn/model/fused.py): what the backend choice does when they cannot
+be built, where they apply, and each kernel against its torch equivalent."""
 
-import warnings
 
 import pytest
 import torch
 import torch.nn.functional as F
 
+from pedsnn.errors import PedsnnError
+from pedsnn.model import backend as backends
 from pedsnn.model import fused
 from pedsnn.model.convsnn import ConvSNN
-from pedsnn.model.lif import lif_sequence
+from pedsnn.model.lif import LIFParams, lif_sequence
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def test_build_failure_warns_once_and_training_uses_the_torch_path(monkeypatch, tmp_path):
+def test_a_failed_build_makes_auto_choose_torch_and_refuses_an_explicit_cpp(monkeypatch, tmp_path):
     monkeypatch.setattr(fused, "_ext", None)
-    monkeypatch.setattr(fused, "_failed", False)
+    monkeypatch.setattr(fused, "_error", None)
     monkeypatch.setattr(fused, "SOURCES", [tmp_path / "missing.cpp"])  # as if no compiler could build it
     torch.manual_seed(0)
     m = ConvSNN().train()
+    assert m.backend == "torch" and "missing.cpp" in fused._error  # the whole error is kept
     x = torch.rand(2, 3, 1, 64, 64)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        for _ in range(2):
-            m(x).sum().backward()
-    assert len([w for w in caught if "C++ kernels unavailable" in str(w.message)]) == 1
-    assert not fused.usable(x)
+    m(x).sum().backward()
     assert all(p.grad is not None for p in m.parameters())
+    with pytest.raises(PedsnnError, match="backend 'cpp': the C\\+\\+ kernels do not build here"):
+        ConvSNN(backend="cpp")
+    with pytest.raises(PedsnnError, match="must be one of"):
+        ConvSNN(backend="fast")
 
 
 def test_kernels_apply_only_to_cpu_float_without_autocast():
-    if fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja)")
     x = torch.rand(1, 1, 1, 64, 64)
-    assert fused.usable(x) and fused.usable(x.double())
-    assert not fused.usable(x.half())
+    assert backends.kernels_apply("cpp", x) and backends.kernels_apply("cpp", x.double())
+    assert not backends.kernels_apply("cpp", x.half())
+    assert not backends.kernels_apply("torch", x) and not backends.kernels_apply("reference", x)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # the bf16 opt-in stays on the torch path
-        assert not fused.usable(x)
+        assert not backends.kernels_apply("cpp", x)
+    with pytest.raises(PedsnnError, match="CPU only"):
+        backends.resolve("cpp", "cuda")
+    assert backends.resolve("auto", "cuda") == "torch"
 
 
 def need_kernels():
@@ -82,7 +85,7 @@ def test_pool_lif_equals_max_pooling_then_the_lif_sequence():
         z = torch.randn(shape, generator=g, dtype=torch.float64)
         z = z.contiguous(memory_format=torch.channels_last) if z.dim() == 4 else z
         pooled = F.max_pool2d(z, K) if K > 1 else z
-        expected = lif_sequence(pooled.reshape(T, B, -1), tau=3.0, v_th=0.3, v_leak=0.1)
+        expected = lif_sequence(pooled.reshape(T, B, -1), LIFParams(tau=3.0, v_th=0.3, v_leak=0.1))
         assert torch.equal(ext.pool_lif(z, T, K, 3.0, 0.3, 0.1).reshape(T, B, -1), expected)
 
 

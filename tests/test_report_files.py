@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 
 from pedsnn import config, report
-from pedsnn.evaluate import SPLITS, absent_split, metrics_document, split_metrics
-from pedsnn.train import write_history
+from pedsnn.config import TEST_SPLITS as SPLITS
+from pedsnn.evaluate import absent_split, metrics_document, split_metrics
+from pedsnn.runs import write_history
 from test_train_fixtures import write_dataset
 
 AUDIT = {"test_clips_from_train_sequences": 0.0, "test_clips_sharing_frames_with_train": 0.0,
@@ -33,7 +34,7 @@ def fake_run(run, protocol="grouped", leak=0.0, absent=("carla_adverse",)):
         splits[s] = split_metrics(y, np.clip(y * 0.6 + rng.random(60) * 0.5, 0, 1), np.repeat(np.arange(6), 10), 100)
     splits["combined"] = splits["jaad"]
     audit = {k: leak for k in AUDIT}
-    (run / "metrics.json").write_text(json.dumps(metrics_document(cfg, 3, audit, splits)))
+    (run / "metrics.json").write_text(json.dumps(metrics_document(cfg, 3, audit, splits, "torch")))
     (run / "split_manifest.json").write_text(json.dumps({"leaky": leak > 0, "hash": "ab" * 32, "domains": {
         "jaad": {s: {"sequences": ["jaad/a"], "clips": 10, "crossing_clips": 4} for s in ("train", "val", "test")}},
         "warnings": ["something to know"]}))

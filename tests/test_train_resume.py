@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from pedsnn import runs
 from pedsnn import train as train_mod
 from pedsnn.cli import main as cli
 from pedsnn.errors import PedsnnError
@@ -92,10 +93,15 @@ def test_run_directory_holds_every_artefact(straight):
     header = (straight / "history.csv").read_text().splitlines()[0].split(",")
     assert {"epoch", "loss", "val_accuracy", "val_f1", "val_precision", "val_recall", "lr"} <= set(header)
     assert len((straight / "history.csv").read_text().splitlines()) == 4  # header + 3 epochs
+    import json
+
+    from pedsnn.model import backend
+
+    assert json.loads((straight / "metrics.json").read_text())["backend"] == backend.resolve("auto")
 
 
 def test_load_model_gives_the_best_weights_and_config(straight):
-    model, cfg = train_mod.load_model(straight / "best.pt")
+    model, cfg = runs.load_model(straight / "best.pt")
     assert cfg.epochs == 3 and cfg.batch_size == 8
     assert_same_state(model.state_dict(), _load(straight / "best.pt")["model"])
     assert not model.training
@@ -150,10 +156,10 @@ def test_training_into_an_existing_run_without_resume_is_refused(data, straight)
 
 def test_load_model_on_a_missing_or_foreign_file(tmp_path):
     with pytest.raises(PedsnnError, match="not found"):
-        train_mod.load_model(tmp_path / "nope.pt")
-    torch.save({"model": {"w": torch.zeros(1)}, "config": {}, "epoch": 1}, tmp_path / "x.pt")
+        runs.load_model(tmp_path / "nope.pt")
+    torch.save({"model": {"w": torch.zeros(1)}, "config": {}, "epoch": 1, "data_hash": "0"}, tmp_path / "x.pt")
     with pytest.raises(PedsnnError, match="do not fit"):
-        train_mod.load_model(tmp_path / "x.pt")
+        runs.load_model(tmp_path / "x.pt")
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-# The paper's values (SPEC §3-§5). Every key can be overridden: pedsnn train --lr 0.001
+# The paper's values (docs/model.md#training). Every key can be overridden: pedsnn train --lr 0.001
 jaad: null
 carla_normal: null
 carla_adverse: null
@@ -24,7 +24,7 @@ tau: 2.0
 v_th: 0.5
 v_leak: 0.0
 surrogate_scale: 0.3
-fast: true
+backend: auto
 epochs: 15
 batch_size: 32
 lr: 0.005
@@ -35,6 +35,7 @@ eps: 1.0e-08
 weight_decay: 0.0001
 grad_clip: 1.0
 class_weights: true
+loss_norm: weights
 plateau_factor: 0.5
 plateau_patience: 2
 early_stop_patience: 5

@@ -1,4 +1,4 @@
-"""`pedsnn audit`: leakage audit of a split manifest or of a dataset (SPEC §4).
+"""`pedsnn audit`: leakage audit of a split manifest or of a dataset (docs/data.md#leakage-audit).
 
     pedsnn audit RUN/split_manifest.json
     pedsnn audit --jaad DIR --carla-normal DIR --protocol paper [--out audit.json]
@@ -13,51 +13,34 @@ from pathlib import Path
 from .. import config
 from ..atomic import atomic_path
 from ..errors import PedsnnError
-from . import splits as splits_mod
+from . import manifest as manifest_mod
+from .splits import PARTS, leakage_audit
 
 DATA_KEYS = ("jaad", "carla_normal", "carla_adverse", "protocol", "jaad_split", "jaad_split_ids", "split", "T",
              "stride", "seed")
-KEYS = (
-    ("test_clips_from_train_sequences", "test clips whose sequence is also in training"),
-    ("test_clips_sharing_frames_with_train", "test clips sharing frames with a training clip"),
-    ("test_clips_adjacent_to_train", "test clips adjacent to a training clip"),
-)
 
 
 def add_arguments(p):
     p.add_argument("manifest", nargs="?", help="a split_manifest.json (else audit the dataset roots given)")
     p.add_argument("--config", help="YAML config (default: the paper's values)")
     p.add_argument("--out", help="write the audit as JSON here")
-    g = p.add_argument_group("dataset and protocol (config overrides, as for `pedsnn train`)")
-    for name in DATA_KEYS:  # same dest names as config.add_override_args, so overrides_from_args reads them
-        g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+    config.add_override_args(p, DATA_KEYS, "dataset and protocol (config overrides, as for `pedsnn train`)")
 
 
 def audit_manifest(path) -> dict:
-    path = Path(path)
+    manifest = manifest_mod.read(path)
     try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PedsnnError(f"{path}: split manifest not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise PedsnnError(f"{path}: not a readable JSON split manifest ({e})") from None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("assignment"), dict):
-        raise PedsnnError(f"{path}: not a pedsnn split manifest (no 'assignment')")
-    try:
-        digest = splits_mod.assignment_hash(manifest["assignment"])
-        table, split_idx = splits_mod.table_from_manifest(manifest)
+        table, split_idx = manifest_mod.to_table(manifest)
         T, stride = int(manifest["T"]), int(manifest["stride"])
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise PedsnnError(f"{path}: malformed split manifest ({e})") from None
-    if manifest.get("hash") not in (None, digest):
-        raise PedsnnError(f"{path}: assignment does not match the manifest's hash (edited or damaged)")
-    overall, per_domain = splits_mod.leakage_audit(table, split_idx, T, stride)
-    return _report(str(path), manifest.get("protocol"), bool(manifest.get("leaky")), digest, overall, per_domain,
-                   manifest.get("domains", {}), manifest.get("warnings", []))
+    overall, per_domain = leakage_audit(table, split_idx, T, stride)
+    return _report(str(path), manifest.get("protocol"), bool(manifest.get("leaky")), manifest["hash"], overall,
+                   per_domain, manifest.get("domains", {}), manifest.get("warnings", []))
 
 
 def audit_dataset(cfg) -> dict:
-    from .datasets import plan
+    from .datasets import plan  # imports torch, which auditing a manifest does not need
 
     _, _, _, m = plan(cfg)
     src = ", ".join(f"{d}={getattr(cfg, d)}" for d in config.DOMAINS if getattr(cfg, d))
@@ -67,7 +50,7 @@ def audit_dataset(cfg) -> dict:
 
 def _report(source, protocol, leaky, digest, overall, per_domain, domains, warnings=(), skipped=None):
     counts = {
-        d: {name: {"sequences": len(e[name]["sequences"]), "clips": e[name]["clips"]} for name in splits_mod.SPLITS}
+        d: {name: {"sequences": len(e[name]["sequences"]), "clips": e[name]["clips"]} for name in PARTS}
         for d, e in domains.items()
     }
     out = {"source": source, "protocol": protocol, "leaky": leaky, "hash": digest, "audit": overall,
@@ -81,11 +64,11 @@ def format_report(r) -> str:
     lines = [f"leakage audit of {r['source']}",
              f"protocol: {r['protocol']}{'  (LEAKY: clip-level split)' if r['leaky'] else ''}   hash {r['hash'][:12]}"]
     for d, c in r["splits"].items():
-        parts = "  ".join(f"{n} {c[n]['sequences']} seq / {c[n]['clips']} clips" for n in splits_mod.SPLITS)
+        parts = "  ".join(f"{n} {c[n]['sequences']} seq / {c[n]['clips']} clips" for n in PARTS)
         lines.append(f"  {d:<14} {parts}")
     header = "  " + " " * 48 + "".join(f"{d:>15}" for d in r["per_domain"]) + f"{'all':>10}"
     lines.append(header)
-    for key, text in KEYS:
+    for key, text in manifest_mod.LEAKAGE.items():
         row = "".join(f"{r['per_domain'][d][key]:>15.1%}" for d in r["per_domain"])
         lines.append(f"  {text:<48}{row}{r['audit'][key]:>10.1%}")
     for w in r["warnings"]:

@@ -1,4 +1,4 @@
-"""Clips (SPEC §3): windows of T consecutive frames, stride `stride`, inside one sequence.
+"""Clips (docs/data.md#clips): windows of T consecutive frames, stride `stride`, inside one sequence.
 
 A clip's label is the max of its frame labels (crossing if any frame is crossing). Sequences
 shorter than T give no clip; they are skipped and counted so the manifest can report them.
@@ -22,10 +22,6 @@ class ClipTable:
 
     def __len__(self):
         return len(self.seq)
-
-    def subset(self, idx) -> "ClipTable":
-        idx = np.asarray(idx, dtype=np.int64)
-        return ClipTable(self.domain[idx], self.seq[idx], self.start[idx], self.label[idx], self.skipped)
 
 
 def clip_starts(n_frames: int, T: int = 9, stride: int = 4) -> np.ndarray:

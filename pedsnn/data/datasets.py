@@ -1,4 +1,4 @@
-"""From domain roots to torch Datasets (SPEC §3–§4): `prepare(cfg, run_dir)` and `make_loader`.
+"""From domain roots to torch Datasets (docs/data.md): `prepare(cfg)` and `make_loader`.
 
 Order of work: discover (names only) -> clips -> split -> audit -> decode through the cache
 (so a bad split fails before minutes of decoding) -> oversample + augment the training split.
@@ -9,20 +9,17 @@ inside the sampler of `make_loader`, which passes `(epoch, item)` to the workers
 not depend on the worker count, and persistent workers need no epoch update of their own.
 """
 
-import json
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from ..atomic import atomic_path
 from ..errors import PedsnnError
-from . import augment, cache, dvspedx, splits as splits_mod
+from . import augment, cache, dvspedx
+from . import manifest as manifest_mod
+from . import splits as splits_mod
 from .clips import ClipTable, make_clips
-
-MANIFEST_NAME = "split_manifest.json"
 
 
 def oversample_factor(n_carla_train: int, n_jaad_train: int) -> int:
@@ -163,15 +160,14 @@ def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int
 class Prepared:
     sequences: list
     table: ClipTable
-    splits: dict
+    splits: dict  # {"train" | "val" | "test": rows of `table`}
     train: TrainDataset
     val: ClipDataset
     test: dict  # {domain: ClipDataset}, only domains with test clips
     class_weights: torch.Tensor
-    manifest: dict
+    manifest: dict  # data/manifest.py, with its training_set section
     audit: dict
     oversample_k: int = 1
-    warnings: list = field(default_factory=list)
 
 
 def plan(cfg):
@@ -189,17 +185,15 @@ def plan(cfg):
         if not (table.domain == d).any()
     ]
     audit = splits_mod.leakage_audit(table, split_idx, cfg.T, cfg.stride)
-    manifest = splits_mod.split_manifest(cfg, sources, table, split_idx, info, audit)
-    leak = splits_mod.leak_warning(manifest)
-    if leak:
-        manifest["warnings"].append(leak)
+    manifest = manifest_mod.build(cfg, sources, table, split_idx, info, audit)
     return sources, table, split_idx, manifest
 
 
 def prepare(cfg, run_dir=None, progress=True) -> Prepared:
-    """Everything training and evaluation need; writes run_dir/split_manifest.json when given."""
+    """Everything training and evaluation need (nothing is written but the frame cache, by default
+    beside `run_dir`)."""
     sources, table, split_idx, manifest = plan(cfg)
-    splits_mod.emit_warnings(manifest)
+    manifest_mod.emit_warnings(manifest)
     sequences = cache.load_all(sources, cache.default_cache_dir(cfg, run_dir), cfg.frame_size, progress=progress)
     frames = [s.frames for s in sequences]
     ids = [s.id for s in sequences]
@@ -230,8 +224,6 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
         "augment_jaad": bool(cfg.augment),
         "max_train_clips": cfg.max_train_clips,
     }
-    if run_dir is not None:
-        write_manifest(manifest, Path(run_dir) / MANIFEST_NAME)
     return Prepared(
         sequences=sequences,
         table=table,
@@ -243,18 +235,7 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
         manifest=manifest,
         audit=dict(manifest["audit"]),
         oversample_k=k,
-        warnings=list(manifest["warnings"]),
     )
-
-
-def write_manifest(manifest: dict, path):
-    """Readable JSON, with the long per-clip `assignment` kept on one line at the end."""
-    body = {k: v for k, v in manifest.items() if k != "assignment"}
-    text = json.dumps(body, indent=1)[:-2]
-    if "assignment" in manifest:
-        text += ',\n "assignment": ' + json.dumps(manifest["assignment"], separators=(",", ":"))
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(text + "\n}\n")
 
 
 def load_sequences(cfg, run_dir=None, labelled: bool = False, progress=True) -> list:

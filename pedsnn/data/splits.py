@@ -1,4 +1,4 @@
-"""Train/val/test splits, the split manifest and the leakage audit (SPEC §4).
+"""Train/val/test splits and the leakage audit (docs/data.md#protocols).
 
 Protocols, always per domain (each dataset is split independently, as in the paper):
 
@@ -20,10 +20,7 @@ class weights and the loss need both); a validation or test split with one class
 only warns — accuracy stays defined and the metrics report ROC-AUC/PR-AUC as undefined there.
 """
 
-import hashlib
-import json
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +30,9 @@ from ..config import DOMAINS
 from ..errors import PedsnnError
 from .clips import ClipTable
 
-SPLITS = ("train", "val", "test")
+PARTS = ("train", "val", "test")  # the three sides of a split (metrics' test splits: config.TEST_SPLITS)
 _PENALTY = 10.0  # cost of a split lacking a class, far above any ratio deviation (< 3)
 _VIDEO_ID = re.compile(r"video_\d+")
-
-
-class DataWarning(UserWarning):
-    """Data issues that do not stop a run (leaky protocol, single-class test split, ...)."""
 
 
 # ---------------------------------------------------------------------------- paper protocol
@@ -165,7 +158,7 @@ def read_official_lists(folder) -> dict[str, set]:
     if not (folder / "train.txt").exists() and (folder / "default" / "train.txt").exists():
         folder = folder / "default"
     out = {}
-    for name in SPLITS:
+    for name in PARTS:
         p = folder / f"{name}.txt"
         try:
             out[name] = {line.strip() for line in p.read_text().splitlines() if line.strip()}
@@ -179,7 +172,7 @@ def read_official_lists(folder) -> dict[str, set]:
 
 def split_official(seq_ids, lists) -> np.ndarray:
     """Split index per sequence (0/1/2) or -1 for a sequence in no list."""
-    where = {vid: k for k, name in enumerate(SPLITS) for vid in lists[name]}
+    where = {vid: k for k, name in enumerate(PARTS) for vid in lists[name]}
     out = []
     for sid in seq_ids:
         m = _VIDEO_ID.findall(sid)
@@ -197,7 +190,7 @@ def make_splits(table: ClipTable, sequences, cfg):
     """
     ratios = tuple(cfg.split)
     warns, methods, unassigned = [], {}, {}
-    parts = {name: [] for name in SPLITS}
+    parts = {name: [] for name in PARTS}
     lists = read_official_lists(cfg.jaad_split_ids) if cfg.jaad_split == "official" else None
     for domain in DOMAINS:
         rows = np.flatnonzero(table.domain == domain)
@@ -217,18 +210,18 @@ def make_splits(table: ClipTable, sequences, cfg):
                 warns.append(f"jaad: {len(unassigned[domain])} sequence(s) in no official split list were left out")
             seq_side = dict(zip(seqs.tolist(), side.tolist()))
             row_side = np.array([seq_side[s] for s in table.seq[rows]])
-            for k, name in enumerate(SPLITS):
+            for k, name in enumerate(PARTS):
                 parts[name].append(rows[row_side == k])
         elif cfg.protocol == "paper":
             methods[domain] = "paper"
-            for name, pos in zip(SPLITS, split_paper(table.label[rows], ratios, cfg.seed, domain, warns)):
+            for name, pos in zip(PARTS, split_paper(table.label[rows], ratios, cfg.seed, domain, warns)):
                 parts[name].append(rows[pos])
         else:
             methods[domain] = "grouped"
             seqs, inv = np.unique(table.seq[rows], return_inverse=True)
             counts = np.stack([np.bincount(inv), np.bincount(inv, weights=table.label[rows])], 1)
             side = split_grouped(counts, ratios, cfg.seed)[inv]
-            for k, name in enumerate(SPLITS):
+            for k, name in enumerate(PARTS):
                 parts[name].append(rows[side == k])
     splits = {
         name: np.sort(np.concatenate(p)).astype(np.int64) if p else np.zeros(0, np.int64)
@@ -303,95 +296,3 @@ def leakage_audit(table: ClipTable, splits, T=9, stride=4):
         if (table.domain == domain).any():
             per_domain[domain] = {"n_test": int(len(rows)), **_fractions(table.seq[rows], table.start[rows], train_by_seq, T, stride)}
     return overall, per_domain
-
-
-# ---------------------------------------------------------------------------------- manifest
-
-
-def assignment(table: ClipTable, splits, sequences) -> dict:
-    """{domain: {split: {sequence id: [clip starts]}}} — what the hash covers."""
-    out = {}
-    for name in SPLITS:
-        rows = splits[name]
-        for r in rows:
-            d, sid = str(table.domain[r]), sequences[table.seq[r]].id
-            out.setdefault(d, {n: {} for n in SPLITS})[name].setdefault(sid, []).append(int(table.start[r]))
-    return out
-
-
-def assignment_hash(assign: dict) -> str:
-    canon = {d: {n: {s: sorted(v) for s, v in sorted(sp.items())} for n, sp in dd.items()} for d, dd in assign.items()}
-    return hashlib.sha256(json.dumps(canon, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
-def split_manifest(cfg, sequences, table: ClipTable, splits, info, audit=None) -> dict:
-    overall, per_domain = audit if audit is not None else leakage_audit(table, splits, cfg.T, cfg.stride)
-    assign = assignment(table, splits, sequences)
-    domains = {}
-    for domain, method in info["methods"].items():
-        entry = {"method": method, "sequences": sum(1 for s in sequences if s.domain == domain)}
-        for name in SPLITS:
-            rows = splits[name][table.domain[splits[name]] == domain]
-            entry[name] = {
-                "sequences": sorted({sequences[s].id for s in table.seq[rows]}),
-                "clips": int(len(rows)),
-                "crossing_clips": int(table.label[rows].sum()),
-            }
-        domains[domain] = entry
-    leaky = any(m == "paper" for m in info["methods"].values())
-    return {
-        "protocol": cfg.protocol,
-        "jaad_split": cfg.jaad_split,
-        "leaky": leaky,
-        "seed": cfg.seed,
-        "T": cfg.T,
-        "stride": cfg.stride,
-        "ratios": list(cfg.split),
-        "hash": assignment_hash(assign),
-        "domains": domains,
-        "skipped_short_sequences": {d: len(v) for d, v in table.skipped.items()},
-        "skipped_short_ids": table.skipped,
-        "unassigned_sequences": info.get("unassigned", {}),
-        "audit": overall,
-        "audit_per_domain": per_domain,
-        "warnings": list(info.get("warnings", [])),
-        "assignment": assign,
-    }
-
-
-def leak_warning(manifest) -> str | None:
-    if not manifest["leaky"]:
-        return None
-    share = manifest["audit"]["test_clips_sharing_frames_with_train"]
-    return (
-        f"protocol 'paper' splits clips, not sequences: {share:.1%} of test clips share frames with a "
-        "training clip, so test scores are optimistic (leaky: true in the split manifest); "
-        "use --protocol grouped for a leakage-free estimate"
-    )
-
-
-def emit_warnings(manifest):
-    for msg in manifest["warnings"]:  # includes the leak warning (see datasets.plan)
-        warnings.warn(msg, DataWarning, stacklevel=3)
-
-
-def table_from_manifest(manifest):
-    """Rebuild (table, splits) from a manifest's assignment, for `pedsnn audit MANIFEST`."""
-    ids, cols, split_rows = {}, {"domain": [], "seq": [], "start": []}, {n: [] for n in SPLITS}
-    for domain, by_split in manifest["assignment"].items():
-        for name in SPLITS:
-            for sid, starts in by_split.get(name, {}).items():
-                i = ids.setdefault(sid, len(ids))
-                first = len(cols["seq"])
-                cols["domain"] += [domain] * len(starts)
-                cols["seq"] += [i] * len(starts)
-                cols["start"] += list(starts)
-                split_rows[name].extend(range(first, first + len(starts)))
-    n = len(cols["seq"])
-    table = ClipTable(
-        np.array(cols["domain"], dtype="<U16"),
-        np.array(cols["seq"], dtype=np.int64),
-        np.array(cols["start"], dtype=np.int64),
-        np.full(n, -1, dtype=np.int64),
-    )
-    return table, {k: np.array(v, dtype=np.int64) for k, v in split_rows.items()}

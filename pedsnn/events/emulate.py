@@ -1,4 +1,4 @@
-"""DVS event emulator that computes what v2e's `EventEmulator` computes (SPEC §2), fast, with NumPy.
+"""DVS event emulator that computes what v2e's `EventEmulator` computes (docs/emulator.md), fast, with NumPy.
 
 Per pixel and frame (v2e, SensorsINI/v2e `v2ecore/emulator.py` + `emulator_utils.py`):
 
@@ -37,6 +37,7 @@ Differences from v2e, all deliberate:
 - equal or decreasing frame times are an error (v2e accepts equal times).
 """
 
+import dataclasses
 import math
 
 import cv2
@@ -172,6 +173,36 @@ def _check_number(name, value, minimum=0.0):
     return v
 
 
+MODELS = ("v2e", "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class EmulatorParams:
+    """The emulator's parameters and their defaults: the paper's values, which are v2e's
+    (thresholds in log intensity, rates in Hz). `model`: "v2e" or "paper" (the paper's literal
+    formulas, for ablations)."""
+
+    pos_thres: float = 0.15
+    neg_thres: float = 0.15
+    sigma_thres: float = 0.03
+    cutoff_hz: float = 15.0
+    leak_rate_hz: float = 0.01
+    shot_noise_rate_hz: float = 0.0
+    refractory_period_s: float = 0.0
+    model: str = "v2e"
+
+    def __post_init__(self):  # the emulator's own checks, before any work
+        for f in dataclasses.fields(self):
+            if f.name != "model":
+                low = 1e-9 if f.name.endswith("_thres") and f.name != "sigma_thres" else 0.0
+                object.__setattr__(self, f.name, _check_number(f.name, getattr(self, f.name), low))
+        if self.model not in MODELS:
+            raise PedsnnError(f"EventEmulator: model must be one of {', '.join(MODELS)}, got {self.model!r}")
+
+
+PAPER = EmulatorParams()
+
+
 class EventEmulator:
     """One instance per clip: feed it the clip's frames in time order with `generate_events`.
 
@@ -186,14 +217,16 @@ class EventEmulator:
     Attributes after construction: pos_thres / neg_thres (float32 per-pixel arrays), params (dict).
     """
 
-    def __init__(self, width, height, pos_thres=0.15, neg_thres=0.15, sigma_thres=0.03, cutoff_hz=15.0,
-                 leak_rate_hz=0.01, shot_noise_rate_hz=0.0, refractory_period_s=0.0, seed=None, *,
-                 leak_jitter_fraction=0.1, noise_rate_cov_decades=0.1, model="v2e", timestamps="float32"):
+    def __init__(self, width, height, pos_thres=PAPER.pos_thres, neg_thres=PAPER.neg_thres,
+                 sigma_thres=PAPER.sigma_thres, cutoff_hz=PAPER.cutoff_hz, leak_rate_hz=PAPER.leak_rate_hz,
+                 shot_noise_rate_hz=PAPER.shot_noise_rate_hz, refractory_period_s=PAPER.refractory_period_s,
+                 seed=None, *, leak_jitter_fraction=0.1, noise_rate_cov_decades=0.1, model=PAPER.model,
+                 timestamps="float32"):
         if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))) \
                 or width < 1 or height < 1 or width > 65535 or height > 65535:
             raise PedsnnError(f"EventEmulator: width and height must be integers in 1..65535, got {width}x{height}")
-        if model not in ("v2e", "paper"):
-            raise PedsnnError(f"EventEmulator: model must be 'v2e' or 'paper', got {model!r}")
+        if model not in MODELS:
+            raise PedsnnError(f"EventEmulator: model must be one of {', '.join(MODELS)}, got {model!r}")
         if timestamps not in ("float32", "float64"):
             raise PedsnnError(f"EventEmulator: timestamps must be 'float32' or 'float64', got {timestamps!r}")
         self.width, self.height = int(width), int(height)

@@ -2,7 +2,7 @@
 
 train: one training step = forward, class-weighted cross-entropy, backward, gradient-norm clip 1.0,
 AdamW, on a batch of 32 clips (T = 9, 64x64) with 2 threads, for the per-timestep reference loop
-(`fast=False`) and the fast path side by side in one process: both models start from the same
+(backend `reference`) and the fast path (backend `auto`) side by side in one process: both models start from the same
 weights, warm up, then alternate step by step so that load changes on the machine hit both alike;
 clips/s is taken from each one's median step. Beside the speed, the float64 check: the largest
 absolute difference between the two paths in logits, parameter gradients and BN running statistics
@@ -21,9 +21,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..allocator import keep_freed_memory
+from ..runtime import keep_freed_memory
 from ..errors import PedsnnError
-from . import convsnn, fused
+from . import convsnn
 from .convsnn import ConvSNN
 from .stream import StreamingPredictor
 
@@ -97,9 +97,9 @@ def bench_train(device="cpu", quick=False, threads=2, steps=None):
         x = dvs_like_clips(BATCH, T, g).to(device)
         y = torch.randint(0, 2, (BATCH,), generator=g).to(device)
         weight = torch.tensor([0.8949, 1.1331], device=device)
-        ref = ConvSNN(fast=False).to(device).train()
+        ref = ConvSNN(backend="reference", device=device).to(device).train()
         fast = copy.deepcopy(ref)
-        fast.fast = True
+        fast.backend = ConvSNN(device=device).backend
         runs = {}
         for name, m in (("reference", ref), ("fast", fast)):
             opt = torch.optim.AdamW(m.parameters(), lr=5e-3, betas=(0.9, 0.999), eps=1e-8, weight_decay=1e-4,
@@ -169,15 +169,15 @@ def bench_stream(device="cpu", quick=False, n_frames=None, model=None, frames=No
             raise PedsnnError(f"{source or 'frames'}: {len(frames)} DVS frames; the stream benchmark needs at "
                               f"least {STREAM_WARMUP + rounds}")
         n = len(frames) - STREAM_WARMUP
-        fast, base = StreamingPredictor(model, T=T), StreamingPredictor(model, T=T)
-        with fused.disabled():
-            _replay(base, frames[:STREAM_WARMUP])  # fill the windows and warm up
+        baseline = copy.deepcopy(model)
+        baseline.backend = "torch"
+        fast, base = StreamingPredictor(model, T=T), StreamingPredictor(baseline, T=T)
+        _replay(base, frames[:STREAM_WARMUP])  # fill the windows and warm up
         _replay(fast, frames[:STREAM_WARMUP])
         lat, rates_fast, rates_base = [], [], []
         for chunk in np.array_split(frames[STREAM_WARMUP:], rounds):
             rates_fast.append(len(chunk) / sum(_replay(fast, chunk, lat)))
-            with fused.disabled():
-                rates_base.append(len(chunk) / sum(_replay(base, chunk)))
+            rates_base.append(len(chunk) / sum(_replay(base, chunk)))
         with torch.no_grad():
             clips = torch.from_numpy(frames[STREAM_WARMUP:]).to(device).float().div(255)
             clips = clips[: len(clips) // T * T].view(-1, T, 1, 64, 64)

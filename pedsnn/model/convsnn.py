@@ -1,4 +1,4 @@
-"""The paper's Conv-SNN (SPEC §5): three ConvLIF blocks, an FC-LIF layer and a linear readout.
+"""The paper's Conv-SNN (docs/model.md#conv-snn): three ConvLIF blocks, an FC-LIF layer and a linear readout.
 
 Per timestep t on a 1x64x64 frame:
     ConvLIF-1 Conv(1->16, 3x3, pad 1, no bias) + BN2d + MaxPool 2 + LIF -> 16x32x32
@@ -13,17 +13,17 @@ other in float64: outputs, gradients and BN running statistics):
 - `forward_reference`: the readable loop over t, calling each BN module once per timestep, so BN
   normalises each timestep's batch with that timestep's statistics and updates its running
   statistics T times per forward, in order t = 1..T. This is the definition.
-- the fast path (`forward` with `fast=True`, the default):
+- the fast path (backends `torch` and `cpp`, see backend.py):
   * training: layer by layer, each layer's T timesteps one after another on channels-last
     tensors (small enough to stay cache- and allocator-friendly); conv, BN and 2x2 max pooling
     of a timestep form one autograd node with a hand-written backward (`_BNPool`: BN is applied
     after pooling, see `conv_bn_pool`); one LIF step is one autograd node (`lif_step_fused`);
     the FC layer runs all timesteps in one matmul with per-timestep BN statistics.
-    On CPU, when the C++ kernels of fused.py compile, a whole layer over all T (convs, BN,
-    pooling, LIF) is one autograd node instead (`_forward_train_fused`); same maths, same tests.
+    With the `cpp` backend a whole layer over all T (convs, BN, pooling, LIF) is one autograd node
+    of the C++ kernels in fused.py instead (`_forward_train_fused`); same maths, same tests.
   * evaluation: BN uses running statistics, so every layer is stateless per frame up to its LIF:
     BN is folded into the conv / linear weights and each layer runs on all B*T frames at once.
-    Without autograd on CPU, C++ kernels run it: pooling + LIF over all T in one pass, and the
+    Without autograd and with the `cpp` backend, C++ kernels run it: pooling + LIF over all T in one pass, and the
     layers fed by spikes (conv2, conv3, fc1) event-driven while few inputs spike (fused.py).
     `StreamingPredictor` (stream.py) reuses exactly this code.
 """
@@ -32,8 +32,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from . import backend as backends
 from . import fused
-from .lif import lif_sequence, lif_step, lif_step_fused
+from .lif import PAPER, LIFParams, lif_sequence, lif_step, lif_step_fused
 
 N_PARAMS = 1_073_266
 CHANNELS = (1, 16, 32, 64)
@@ -50,11 +51,10 @@ class ConvSNN(nn.Module):
     the convs have no bias at all), so biases start at zero.
     """
 
-    def __init__(self, tau=2.0, v_th=0.5, v_leak=0.0, surrogate_scale=0.3, fast=True):
+    def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu"):
         super().__init__()
-        self.tau, self.v_th, self.v_leak = float(tau), float(v_th), float(v_leak)
-        self.surrogate_scale = float(surrogate_scale)
-        self.fast = bool(fast)
+        self.lif = lif
+        self.backend = backends.resolve(backend, device)
         c = CHANNELS
         self.conv1 = nn.Conv2d(c[0], c[1], 3, padding=1, bias=False)
         self.bn1 = nn.BatchNorm2d(c[1])
@@ -69,8 +69,8 @@ class ConvSNN(nn.Module):
 
     @classmethod
     def from_config(cls, cfg):
-        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, fast)."""
-        return cls(tau=cfg.tau, v_th=cfg.v_th, v_leak=cfg.v_leak, surrogate_scale=cfg.surrogate_scale, fast=cfg.fast)
+        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, backend, device)."""
+        return cls(LIFParams.from_config(cfg), cfg.backend, cfg.device)
 
     def reset_parameters(self):
         for conv, _ in self.blocks():
@@ -84,13 +84,10 @@ class ConvSNN(nn.Module):
     def blocks(self):
         return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
 
-    def lif_params(self):
-        return dict(tau=self.tau, v_th=self.v_th, v_leak=self.v_leak, surrogate_scale=self.surrogate_scale)
-
     def forward(self, x):
         """x [B, T, 1, 64, 64] (frames / 255) -> logits [B, 2] (mean over t of the output layer)."""
         check_input(x)
-        return self.forward_fast(x) if self.fast else self.forward_reference(x)
+        return self.forward_reference(x) if self.backend == "reference" else self.forward_fast(x)
 
     # --- the definition -------------------------------------------------------------------------
 
@@ -102,9 +99,9 @@ class ConvSNN(nn.Module):
         for t in range(T):
             s = x[:, t]
             for k, (conv, bn) in enumerate(self.blocks()):
-                s, v[k] = lif_step(v[k], F.max_pool2d(bn(conv(s)), 2), **self.lif_params())
+                s, v[k] = lif_step(F.max_pool2d(bn(conv(s)), 2), v[k], self.lif)
                 _record(spikes, LAYERS[k], [s])
-            s, v[3] = lif_step(v[3], self.bn_fc(self.fc1(s.flatten(1))), **self.lif_params())
+            s, v[3] = lif_step(self.bn_fc(self.fc1(s.flatten(1))), v[3], self.lif)
             _record(spikes, LAYERS[3], [s])
             out = out + self.fc_out(s)
         return out / T
@@ -120,15 +117,14 @@ class ConvSNN(nn.Module):
     def _forward_train(self, x, spikes=None, update_stats=True):
         # (a batch of one goes to the torch path, whose BN raises nn.BatchNorm's error for it)
         bns = (self.bn1, self.bn2, self.bn3, self.bn_fc)
-        if fused.usable(x) and x.shape[0] > 1 and all(bn.training for bn in bns):
+        if backends.kernels_apply(self.backend, x) and x.shape[0] > 1 and all(bn.training for bn in bns):
             return self._forward_train_fused(x, spikes, update_stats)
         B, T = x.shape[:2]
-        lif = self.lif_params()
         frames = [f.contiguous(memory_format=CL) for f in x.unbind(1)]  # T x [B, 1, 64, 64]
         for k, (conv, bn) in enumerate(self.blocks()):
             v, out = None, []
             for t in range(T):
-                s, v = lif_step_fused(conv_bn_pool(frames[t], conv, bn, update_stats), v, **lif)
+                s, v = lif_step_fused(conv_bn_pool(frames[t], conv, bn, update_stats), v, self.lif)
                 out.append(s)
             _record(spikes, LAYERS[k], out)
             frames = out
@@ -137,7 +133,7 @@ class ConvSNN(nn.Module):
         z = bn_per_timestep(self.bn_fc, z, B, T, update_stats).view(B, T, -1)
         v, out = None, []
         for t in range(T):
-            s, v = lif_step_fused(z[:, t], v, **lif)
+            s, v = lif_step_fused(z[:, t], v, self.lif)
             out.append(s)
         _record(spikes, LAYERS[3], out)
         return _f32(self.fc_out(torch.stack(out, 1)), x).mean(1)
@@ -166,9 +162,7 @@ class ConvSNN(nn.Module):
     def _lif_layer(self, xs, weight, bn, K, update_stats):
         """fused.LIFLayer on per-timestep inputs, plus BN's running-statistics update, once per
         timestep in order. Returns the T spike tensors."""
-        lif = self.lif_params()
-        stats, *ss = fused.LIFLayer.apply(weight, bn.weight, bn.bias, K, bn.eps, lif["tau"], lif["v_th"],
-                                          lif["v_leak"], lif["surrogate_scale"], *xs)
+        stats, *ss = fused.LIFLayer.apply(weight, bn.weight, bn.bias, K, bn.eps, self.lif, *xs)
         if bn.track_running_stats and update_stats:
             n = xs[0].numel() // xs[0].shape[1]  # values per channel in one timestep's batch
             with torch.no_grad():
@@ -201,7 +195,7 @@ class ConvSNN(nn.Module):
         """Input currents of the first LIF layer for independent frames [N, 1, 64, 64] (eval mode):
         MaxPool2d(2)(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
         params = params or self.eval_params()
-        if _inference(frames) and self.conv1.out_channels == fused.extension().conv1_channels():
+        if self._inference(frames) and self.conv1.out_channels == fused.extension().conv1_channels():
             return fused.extension().conv1_pool_eval(frames.contiguous(), *params["conv1"])
         with torch.autocast(frames.device.type, enabled=False):  # as _InputConv: the input stays exact
             z = _channels_last(F.conv2d(frames.contiguous(memory_format=CL), *params["conv1"], padding=1))
@@ -241,7 +235,7 @@ class ConvSNN(nn.Module):
         the spikes, csrc/infer.cpp); else dense."""
         w, b = params[name]
         events = params.get("events")
-        if events and _inference(s) and float(s.sum()) <= EVENT_DRIVEN_MAX_RATE * s.numel():
+        if events and self._inference(s) and float(s.sum()) <= EVENT_DRIVEN_MAX_RATE * s.numel():
             ext = fused.extension()
             if name == "fc1":  # channels-last spikes as (h, w, c) rows: the order of events["fc1"]
                 return ext.spike_linear(s.permute(0, 2, 3, 1).reshape(s.shape[0], -1), events[name], b)
@@ -253,12 +247,15 @@ class ConvSNN(nn.Module):
     def _pool_lif(self, z, T, K):
         """Spikes of LIF over t, from v = 0, of MaxPool2d(K)(z) for time-major z [T*B, ...]: one C++
         pass when no gradient is needed, else max pooling + lif_sequence."""
-        lif = self.lif_params()
-        if _inference(z):
-            return fused.extension().pool_lif(z, T, K, lif["tau"], lif["v_th"], lif["v_leak"])
+        if self._inference(z):
+            return fused.extension().pool_lif(z, T, K, self.lif.tau, self.lif.v_th, self.lif.v_leak)
         if K > 1:
             z = _channels_last(F.max_pool2d(z, K))
-        return lif_sequence(z.view(T, -1, *z.shape[1:]), **lif).view(z.shape)
+        return lif_sequence(z.view(T, -1, *z.shape[1:]), self.lif).view(z.shape)
+
+    def _inference(self, x):
+        """Whether the C++ inference kernels (no backward) run on x."""
+        return backends.kernels_apply(self.backend, x) and not torch.is_grad_enabled()
 
     @torch.no_grad()
     def spike_rates(self, x):
@@ -280,11 +277,6 @@ def check_input(x):
     if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != 1 or tuple(x.shape[3:]) != (64, 64):
         shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
         raise ValueError(f"ConvSNN expects x of shape [B, T, 1, 64, 64], got {shape}")
-
-
-def _inference(x):
-    """Whether the C++ inference kernels (no backward) apply: usable on x, and autograd off."""
-    return fused.usable(x) and not torch.is_grad_enabled()
 
 
 def _record(spikes, name, ss):

@@ -16,30 +16,26 @@ the spikes (convsnn.EVENT_DRIVEN_MAX_RATE picks them or the dense ones).
 
 The kernels are compiled on first use with torch.utils.cpp_extension (needs a C++ compiler and
 ninja; ~15 s; the build is cached in torch's extensions dir, ~/.cache/torch_extensions, and reused
-until the source changes). If that fails, `extension()` returns None and the model silently uses
-the pure-PyTorch paths after one warning per process; PEDSNN_FUSED=0 selects them too.
+until the source changes). If that fails, `extension()` returns None and `build_error()` says why;
+`backend.py` decides what a model then uses.
 """
 
-import contextlib
-import os
-import warnings
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
 SOURCES = [Path(__file__).with_name("csrc") / name for name in ("train.cpp", "infer.cpp")]
-ENABLED = os.environ.get("PEDSNN_FUSED", "1") != "0"  # tests switch backends through this
 ISA_FLAGS = {"AVX512": ["-mavx512f", "-mavx512bw", "-mavx512vl", "-mavx512dq", "-mavx2", "-mfma"],
              "AVX2": ["-mavx2", "-mfma"]}
 _ext = None
-_failed = False
+_error = None  # why the build failed, in full
 
 
 def extension():
-    """The compiled module, or None (compiled on the first call; failures warn once)."""
-    global _ext, _failed
-    if _ext is not None or _failed:
+    """The compiled module, or None when it cannot be built (compiled on the first call)."""
+    global _ext, _error
+    if _ext is not None or _error is not None:
         return _ext
     try:
         from torch.utils.cpp_extension import load
@@ -63,27 +59,16 @@ def extension():
                     raise
         _ext = torch.ops.pedsnn_fused
     except Exception as e:  # no compiler, no ninja, missing source: the torch path does the same maths
-        _failed = True
-        warnings.warn(f"pedsnn: C++ kernels unavailable ({type(e).__name__}: {str(e).strip()[:200]}); "
-                      "using the pure-PyTorch fast path", RuntimeWarning, stacklevel=2)
+        _error = f"{type(e).__name__}: {str(e).strip() or 'no detail'}"
     return _ext
 
 
-@contextlib.contextmanager
-def disabled():
-    """The pure-PyTorch paths inside the block (the benchmarks' baseline)."""
-    global ENABLED
-    old, ENABLED = ENABLED, False
-    try:
-        yield
-    finally:
-        ENABLED = old
+def build_error():
+    """The first line of the build failure, or None."""
+    return None if _error is None else _error.splitlines()[0]
 
 
-def usable(x):
-    """Whether the C++ kernels apply to input x: on, CPU, float32/64, no autocast (bf16 opt-in)."""
-    return (ENABLED and x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
-            and not torch.is_autocast_enabled("cpu") and extension() is not None)
+XS = 6  # position of the first per-timestep input among LIFLayer.apply's arguments
 
 
 class LIFLayer(torch.autograd.Function):
@@ -99,7 +84,7 @@ class LIFLayer(torch.autograd.Function):
     the running-statistics update, which the caller does, and the T spike tensors."""
 
     @staticmethod
-    def forward(ctx, weight, gamma, beta, K, eps, tau, v_th, v_leak, scale, *xs):
+    def forward(ctx, weight, gamma, beta, K, eps, p, *xs):
         ext = extension()
         T, B, C, dtype = len(xs), xs[0].shape[0], gamma.numel(), xs[0].dtype
         if K == 2:
@@ -109,7 +94,7 @@ class LIFLayer(torch.autograd.Function):
         else:
             ss = [torch.empty_like(x) for x in xs]
         # (a clip that needs a gradient takes the general route: the first-layer kernel computes none)
-        conv1 = K == 2 and xs[0].shape[1] == 1 and C == ext.conv1_channels() and not ctx.needs_input_grad[9]
+        conv1 = K == 2 and xs[0].shape[1] == 1 and C == ext.conv1_channels() and not ctx.needs_input_grad[XS]
         n = B * xs[0][0, 0].numel() if K == 2 else B  # values per channel in one timestep's z_t
         u = [torch.empty(ss[0].numel(), dtype=dtype) for _ in range(T)]  # pooled z, for the backward
         sums = torch.zeros(T, 2, C, dtype=torch.float64)  # per t: shifted sums of z and z^2 per channel
@@ -123,23 +108,23 @@ class LIFLayer(torch.autograd.Function):
                 shifts[t] = z[0, :, 0, 0] if K == 2 else z[0]  # see csrc/train.cpp pool_stats_impl
                 ext.pool_stats(z, gamma, shifts[t], K, u[t], sums[t])
                 zs.append(z)
-        stats = ext.bn_lif(u, sums, shifts, n, gamma, beta, eps, ss, tau, v_th, v_leak)
+        stats = ext.bn_lif(u, sums, shifts, n, gamma, beta, eps, ss, p.tau, p.v_th, p.v_leak)
         ctx.save_for_backward(weight, gamma, beta, stats, *u, *zs, *(xs if K == 2 else ()))
-        ctx.consts = (T, K, eps, tau, v_th, v_leak, scale, conv1, n)
+        ctx.consts = (T, K, eps, p, conv1, n)
         ctx.s_shape = ss[0].shape
         ctx.mark_non_differentiable(stats)
         return (stats, *ss)
 
     @staticmethod
     def backward(ctx, _, *g_ss):
-        T, K, eps, tau, v_th, v_leak, scale, conv1, n = ctx.consts
+        T, K, eps, p, conv1, n = ctx.consts
         weight, gamma, beta, stats, *saved = ctx.saved_tensors
         u, zs, xs = saved[:T], saved[T:T if conv1 else 2 * T], saved[T if conv1 else 2 * T:]
         fmt = torch.channels_last if K == 2 else torch.contiguous_format  # memory [b][h][w][c]
         g_ss = [g.contiguous(memory_format=fmt) if g is not None  # None: that s_t was not used
                 else torch.zeros(ctx.s_shape, dtype=stats.dtype, memory_format=fmt) for g in g_ss]
         ext = extension()
-        gy, red = ext.lif_backward(list(u), g_ss, stats, gamma, beta, eps, tau, v_th, v_leak, scale)
+        gy, red = ext.lif_backward(list(u), g_ss, stats, gamma, beta, eps, p.tau, p.v_th, p.v_leak, p.surrogate_scale)
         g_xs, g_ws = [None] * T, []
         for t in range(T):
             if conv1:
@@ -149,11 +134,11 @@ class LIFLayer(torch.autograd.Function):
             if K == 1:
                 g_xs[t] = g_z
                 continue
-            mask = [ctx.needs_input_grad[9 + t], ctx.needs_input_grad[0], False]
+            mask = [ctx.needs_input_grad[XS + t], ctx.needs_input_grad[0], False]
             g_xs[t], g_w, _ = torch.ops.aten.convolution_backward(
                 g_z, xs[t], weight, None, [1, 1], [1, 1], [1, 1], False, [0, 0], 1, mask)
             g_ws.append(g_w)
         g_w = torch.stack(g_ws).sum(0) if g_ws and g_ws[0] is not None else None
         invstd = torch.rsqrt(stats[:, 1] + eps)
         g_gamma, g_beta = (red[:, 1] * invstd).sum(0), red[:, 0].sum(0)  # sum over t of each BN_t's
-        return (g_w, g_gamma, g_beta, None, None, None, None, None, None, *g_xs)
+        return (g_w, g_gamma, g_beta, None, None, None, *g_xs)

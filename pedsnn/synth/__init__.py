@@ -2,7 +2,7 @@
 
 Street scenes are rendered in RGB (`scene.py`), given a domain's look (`domains.py`: dash-cam
 `jaad`, clear `carla_normal`, rain/fog/night `carla_adverse`) and converted to events by the
-same code path as `pedsnn convert` (`pedsnn.convert.convert_sequence`, the v2e-equivalent
+same code path as `pedsnn convert` (`pedsnn.events.convert.convert_sequence`, the v2e-equivalent
 emulator). Each domain root `OUT/<domain>/` holds sequence folders `seq_NNN/` with
 
 - `{N}-{Y}.png`: DVS frames (0/127/255) of interval (t_{N-1}, t_N], Y the crossing label of
@@ -15,6 +15,7 @@ Half the sequences of every domain show a crossing (even indices). The same seed
 same frames, labels and events.
 """
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..config import DOMAINS
 from ..errors import PedsnnError
+from ..events.convert import ConvertParams, convert_sequence
 from . import domains, scene
 
 # sequences per domain, frames per sequence (min, max); rendered and emulated at OUT_SIZE
@@ -99,17 +101,15 @@ def event_stats(seq_dir, boxes):
 
 
 def convert_scene(sc, look, out_dir, emu_seed, name="scene"):
-    """Render scene `sc` with `look`, convert it through `pedsnn.convert.convert_sequence` into
-    `out_dir` (with the look's emulator parameters and empty-frame filter, RGB kept) and write
-    `scene.json`; returns that metadata."""
-    from ..convert import convert_sequence
-
+    """Render scene `sc` with `look`, convert it through `convert_sequence` into `out_dir` (with
+    the look's emulator parameters and empty-frame filter, RGB kept) and write `scene.json`;
+    returns that metadata."""
     out_dir = Path(out_dir)
     frames = (scene.render_frame(sc, t, look) for t in range(sc.n_frames))
+    params = ConvertParams(FPS, (sc.camera.width, sc.camera.height), look.emulator, emu_seed, look.empty_filter,
+                           keep_rgb=True)
     # the rendered scene is the input: name it (not a temporary folder) in the manifest and events.h5
-    man = convert_sequence(frames, FPS, out_dir, labels=sc.labels, size=(sc.camera.width, sc.camera.height),
-                           emulator_params=look.emulator, seed=emu_seed, empty_filter=look.empty_filter,
-                           keep_rgb=True, input_info={"path": name})
+    man = convert_sequence(frames, out_dir, params, sc.labels, input_info={"path": name})
     boxes = [scene.person_box(sc, t) for t in range(sc.n_frames)]
     ped, background = event_stats(out_dir, boxes)
     counts = man["counts"]
@@ -121,7 +121,7 @@ def convert_scene(sc, look, out_dir, emu_seed, name="scene"):
         "crossing_frames": counts["crossing_frames"], "events": counts["events"],
         "events_per_frame": counts["events"] / max(1, sc.n_frames - 1),
         "pedestrian_event_density": ped, "background_event_density": background,
-        "emulator": look.emulator, "empty_filter": look.empty_filter,
+        "emulator": dataclasses.asdict(look.emulator), "empty_filter": look.empty_filter,
         "labels": "".join(str(int(y)) for y in sc.labels),
         "pedestrian_box": [[round(float(x), 2) for x in b] for b in boxes],
     }

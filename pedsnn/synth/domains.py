@@ -15,16 +15,15 @@ drawn object (`lateral` = X/Z, how far off the optical axis it stands), and
 reproducible whatever order frames are made in.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-# the paper's v2e parameters (SPEC §2): also the EventEmulator defaults
-PAPER_EMULATOR = dict(pos_thres=0.15, neg_thres=0.15, sigma_thres=0.03, cutoff_hz=15.0, leak_rate_hz=0.01,
-                      shot_noise_rate_hz=0.0, refractory_period_s=0.0)
-# every adverse sequence has rain or fog; half of them at night (night alone, with the car's
-# headlights on a dark street, turned out easier for the network than clear daylight)
+from ..events.emulate import PAPER, EmulatorParams
+
+# every adverse sequence has rain or fog, half of them at night: night alone, with the car's
+# headlights on a dark street, is no harder for the network than clear daylight
 ADVERSE_KINDS = ("night_rain", "rain", "fog", "night_fog")
 
 
@@ -46,7 +45,7 @@ class Look:
     dashcam: bool = False
     jpeg: int = 0
     grade: tuple = (1.0, 1.0, 1.0)
-    emulator: dict = field(default_factory=lambda: dict(PAPER_EMULATOR))
+    emulator: EmulatorParams = PAPER  # the paper's v2e parameters
     empty_filter: bool = False
 
     # -- the renderer's hooks
@@ -160,7 +159,7 @@ def sample_look(rng, domain, kind=None):
         return Look("clear", seed)
     kind = kind or str(rng.choice(ADVERSE_KINDS))
     look = Look(kind, seed)
-    emu = dict(PAPER_EMULATOR)
+    emu = {}  # changes to the paper's emulator parameters
     if "rain" in kind:
         look.rain = int(rng.integers(50, 100))
         look.rain_angle = float(rng.uniform(-0.35, 0.35))
@@ -182,5 +181,5 @@ def sample_look(rng, domain, kind=None):
         look.fog *= 0.5 if "rain" in kind else 0.7
         look.fog_color = (60.0, 60.0, 60.0)
         emu["shot_noise_rate_hz"] = float(rng.uniform(1.0, 3.0))
-    look.emulator = emu
+    look.emulator = EmulatorParams(**emu)
     return look

@@ -546,11 +546,6 @@ def render_frame(scene: Scene, t, look=None, ppm=24.0):
     return look.finish(img, t)
 
 
-def render(scene: Scene, look=None, ppm=24.0):
-    """All frames of a scene (list of BGR uint8) and its per-frame labels."""
-    return [render_frame(scene, t, look, ppm) for t in range(scene.n_frames)], scene.labels
-
-
 def person_box(scene: Scene, t, index=0, margin=0.15):
     """Image box (u0, v0, u1, v1, in pixels of the final, possibly mirrored frame) around a person."""
     cam = scene.camera

@@ -1,0 +1,292 @@
+"""One sequence of RGB frames -> DVS events + DVS-PedX frames (docs/emulator.md#conversion).
+
+`ConvertParams` holds everything that decides a sequence's output (frame rate, emulation size,
+emulator parameters, seed, empty-frame filter, RGB kept); `emulate_frames` runs the emulator over
+frames and renders each inter-frame interval; `convert_sequence` writes one sequence folder:
+
+    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), streamed while it grows
+    OUT/<name>/{N}-{Y}.png    one SOURCE frame per interval (t_{N-1}, t_N] ({N}.png unlabelled)
+    OUT/<name>/manifest.json  the parameters, the emulator version and counts
+    OUT/<name>/rgb/           the resized RGB frames, with keep_rgb
+
+The folder is built under a temporary name and renamed when complete, so a folder with a manifest
+is always a whole sequence. Used by `pedsnn convert`, `pedsnn synth` and `pedsnn predict`.
+"""
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import __version__
+from ..atomic import atomic_path
+from ..errors import PedsnnError
+from . import emulate
+from .emulate import EmulatorParams, EventEmulator, empty_events, preprocess
+from .io import append_h5, write_h5
+from .render import is_empty_frame, to_source_frames
+from .sources import check_fps
+
+MANIFEST = "manifest.json"
+FORMAT = "pedsnn-convert/1"
+
+
+def default_size(width, height):
+    """Half the input (the paper: 1920x1080 -> 960x540)."""
+    return max(1, width // 2), max(1, height // 2)
+
+
+def parse_size(text, what="--size"):
+    """'960x540' -> (960, 540); a PedsnnError naming `what` otherwise."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise PedsnnError(f"{what}: expected WxH with positive integers (e.g. 960x540), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+@dataclasses.dataclass(frozen=True)
+class ConvertParams:
+    """What decides a converted sequence. `size`: (W, H) of the emulation and the DVS frames,
+    None for half the input; `seed`: the emulator's (None: fresh randomness)."""
+
+    fps: float
+    size: tuple | None = None
+    emulator: EmulatorParams = emulate.PAPER
+    seed: int | None = None
+    empty_filter: bool = False
+    keep_rgb: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "fps", check_fps(self.fps, "fps"))
+        if self.size is not None:
+            w, h = (int(v) for v in self.size)
+            if w < 1 or h < 1:
+                raise PedsnnError(f"size: must be positive, got {w}x{h}")
+            object.__setattr__(self, "size", (w, h))
+        if not isinstance(self.emulator, EmulatorParams):
+            object.__setattr__(self, "emulator", EmulatorParams(**dict(self.emulator)))
+
+    def for_input(self, width, height):
+        """These parameters with the size resolved for an input of width x height."""
+        return self if self.size else dataclasses.replace(self, size=default_size(width, height))
+
+    def record(self, labels=None, extra=None) -> dict:
+        """The manifest's `params`: these parameters, the labels' digest and `extra`, in JSON types
+        (as a manifest reads back), so that a re-run with equal params can be recognised."""
+        d = dataclasses.asdict(self)
+        d["emulator_version"] = emulate.__version__
+        d["labels"] = labels_digest(labels)
+        return json.loads(json.dumps({**d, **(extra or {})}))
+
+
+# ---------------------------------------------------------------- labels
+
+def labels_array(labels):
+    """uint8 [n] with 0/1 (255 = no label) from an array / list / {frame: label} dict, or None."""
+    if labels is None:
+        return None
+    if isinstance(labels, dict):
+        n = max(labels) + 1 if labels else 0
+        arr = np.full(n, 255, np.uint8)
+        for k, v in labels.items():
+            arr[int(k)] = v
+        labels = arr
+    arr = np.asarray(labels)
+    if arr.ndim != 1 or not np.isin(arr, (0, 1, 255)).all():
+        raise PedsnnError("labels must be one 0/1 value per source frame")
+    return arr.astype(np.uint8)
+
+
+def labels_digest(labels):
+    labels = labels_array(labels)
+    if labels is None:
+        return None
+    return {"n": int(len(labels)), "n_crossing": int((labels == 1).sum()), "sha1": hashlib.sha1(labels.tobytes()).hexdigest()}
+
+
+# ---------------------------------------------------------------- emulation
+
+@dataclasses.dataclass
+class Step:
+    """One source frame through the emulator: its index, the BGR frame, the events of the interval
+    it closes and their SOURCE frame (both None for the first frame), and the emulation size."""
+
+    index: int
+    frame: np.ndarray
+    events: np.ndarray | None
+    dvs: np.ndarray | None
+    size: tuple
+
+
+def emulate_frames(frames, params: ConvertParams, what="frames"):
+    """Yield a Step per frame. `frames`: BGR uint8 images, or `(index, image)` pairs with increasing
+    source indices (a FrameSource yields those; a gap is a skipped corrupt frame); times are
+    t_i = index / fps."""
+    first_size = emu = t_prev = i_prev = None
+    for k, item in enumerate(frames):
+        i, frame = item if isinstance(item, tuple) else (k, item)
+        frame = _as_bgr(frame, what, i)
+        h, w = frame.shape[:2]
+        if first_size is None:
+            first_size = (w, h)
+            W, H = params.for_input(w, h).size
+            emu = EventEmulator(W, H, **dataclasses.asdict(params.emulator), seed=params.seed)
+        elif (w, h) != first_size:
+            raise PedsnnError(f"{what}: frame {i} is {w}x{h}, earlier frames are {first_size[0]}x{first_size[1]}")
+        if i_prev is not None and i <= i_prev:
+            raise PedsnnError(f"{what}: frame index {i} after {i_prev}: timestamps must increase")
+        t = i / params.fps
+        events = emu.generate_events(preprocess(frame, W, H), t)
+        dvs = None if t_prev is None else to_source_frames(events, np.array([t_prev, t]), W, H)[0]
+        yield Step(i, frame, None if t_prev is None else events, dvs, (W, H))
+        t_prev, i_prev = t, i
+
+
+def _as_bgr(frame, what, i):
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8:
+        raise PedsnnError(f"{what}: frame {i} is {frame.dtype}, expected uint8")
+    if frame.ndim == 2:
+        return cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    if frame.ndim == 3 and frame.shape[2] == 4:
+        return cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise PedsnnError(f"{what}: frame {i} has shape {frame.shape}, expected HxWx3 BGR")
+    return frame
+
+
+class EventWriter:
+    """`events.h5` written while it grows, so a long 960x540 clip (~10^5 events per frame) never
+    holds all its events in memory: the first block goes through `io.write_h5` (v2e's layout with
+    resizable datasets), later blocks are appended to the same datasets in the same row format."""
+
+    def __init__(self, path, attrs=None, block_events=2_000_000):
+        self.path, self.attrs, self.block_events = Path(path), attrs, block_events
+        self.buffer, self.n_buffered, self.started = [], 0, False
+        self.n_events = self.n_on = 0
+
+    def add(self, events):
+        if len(events):
+            self.buffer.append(events)
+            self.n_buffered += len(events)
+            self.n_events += len(events)
+            self.n_on += int((events["p"] > 0).sum())
+            if self.n_buffered >= self.block_events:
+                self._flush()
+
+    def _flush(self, frame_idx=None):
+        events = np.concatenate(self.buffer) if self.buffer else empty_events()
+        self.buffer, self.n_buffered = [], 0
+        if self.started:
+            append_h5(self.path, events, frame_idx=frame_idx)
+        else:  # the common case: everything in one write_h5
+            write_h5(self.path, events, frame_idx=frame_idx, attrs=self.attrs)
+            self.started = True
+
+    def close(self, frame_idx=None):
+        self._flush(frame_idx)
+
+
+# ---------------------------------------------------------------- one sequence folder
+
+def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, extra_params=None, input_info=None,
+                     progress=None) -> dict:
+    """Emulate one sequence and write `out_dir/` atomically (see the module docstring).
+
+    `frames` as for `emulate_frames`. `labels`: one 0/1 per source frame (array or {frame: label});
+    DVS frame N takes label[N]. `extra_params`: more entries for the manifest's `params` (what else
+    decided the output, e.g. the source's frame limit). Returns the manifest (a dict)."""
+    out_dir = Path(out_dir)
+    labels = labels_array(labels)
+    what = (input_info or {}).get("path", out_dir)
+    started = time.perf_counter()
+    n_read = n_written = n_empty = n_crossing = 0
+    counts, frame_numbers, writer, size = [], [], None, None
+
+    with atomic_path(out_dir) as tmp:
+        tmp.mkdir()
+        if params.keep_rgb:
+            (tmp / "rgb").mkdir()
+        for step in emulate_frames(frames, params, what):
+            i, (W, H) = step.index, step.size
+            if writer is None:
+                size = step.size
+                attrs = {"fps": params.fps, "width": W, "height": H, "seed": params.seed,
+                         "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
+                writer = EventWriter(tmp / "events.h5", attrs=attrs)
+            n_read += 1
+            if params.keep_rgb:
+                cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
+            if step.dvs is not None:
+                writer.add(step.events)
+                counts.append(len(step.events))
+                if params.empty_filter and is_empty_frame(step.dvs):
+                    n_empty += 1
+                else:
+                    name = f"{i}.png"
+                    if labels is not None:
+                        y = int(labels[i]) if i < len(labels) else 255
+                        if y == 255:
+                            raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
+                        name = f"{i}-{y}.png"
+                        n_crossing += y
+                    if not cv2.imwrite(str(tmp / name), step.dvs):
+                        raise PedsnnError(f"{out_dir}: cannot write {name}")
+                    frame_numbers.append(i)
+                    n_written += 1
+            if progress is not None:
+                progress.update(1)
+        if n_read < 2:
+            raise PedsnnError(f"{what}: needs at least 2 readable frames, got {n_read}")
+
+        # v2e's frame_idx: per frame read, the number of events up to and including it
+        writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]))
+        seconds = time.perf_counter() - started
+        skipped = list(getattr(frames, "skipped", []))
+        record = dataclasses.replace(params, size=size).record(labels, extra_params)
+        manifest = {
+            "format": FORMAT,
+            "finished": True,
+            "name": out_dir.name,
+            "input": input_info or {},
+            "params": record,
+            "emulator": {"class": "pedsnn.events.emulate.EventEmulator", "version": emulate.__version__},
+            "pedsnn_version": __version__,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "counts": {
+                "source_frames": n_read,
+                "corrupt_skipped": len(skipped),
+                "corrupt_skipped_frames": skipped,
+                "dvs_frames": n_written,
+                "empty_removed": n_empty,
+                "crossing_frames": n_crossing if labels is not None else None,
+                "events": writer.n_events,
+                "on_events": writer.n_on,
+                "off_events": writer.n_events - writer.n_on,
+                "first_frame": frame_numbers[0] if frame_numbers else None,
+                "last_frame": frame_numbers[-1] if frame_numbers else None,
+            },
+            "seconds": round(seconds, 3),
+            "frames_per_second": round(n_read / seconds, 2) if seconds > 0 else None,
+            "threads": {"cv2": cv2.getNumThreads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")},
+        }
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+    return manifest
+
+
+def read_manifest(seq_dir):
+    """The manifest of a finished sequence folder, or None when there is none."""
+    path = Path(seq_dir) / MANIFEST
+    try:
+        m = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        raise PedsnnError(f"{path}: unreadable manifest ({e}); use --overwrite to convert again") from None
+    return m if isinstance(m, dict) and m.get("finished") else None

@@ -1,0 +1,158 @@
+"""The run folder: its files, the checkpoint format, and the one reader and writer of each.
+
+A run folder (`pedsnn train --out DIR`) holds
+
+    config.yaml          the resolved configuration (pedsnn.config)
+    split_manifest.json  the split and its leakage audit (pedsnn.data.manifest)
+    history.csv          one row per epoch (HISTORY_FIELDS)
+    last.pt              everything needed to continue after a kill (TRAINING_KEYS)
+    best.pt              the best-validation weights (EVAL_KEYS), evaluated on the test splits
+    metrics.json         test metrics per split (pedsnn.evaluate), with the backend that ran
+    spike_rates.json     mean spikes per layer on test clips
+    report.md + *.png    the run report (pedsnn.report)
+
+Checkpoints are plain dicts saved with torch.save and loaded with `weights_only=True`.
+"""
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import config as config_mod
+from .atomic import atomic_path
+from .errors import PedsnnError
+from .model.convsnn import ConvSNN
+from .runtime import check_device
+
+# what loading a model needs; best.pt adds the split's hash (what evaluation checks) and the
+# validation scores; last.pt adds what resuming needs
+MODEL_KEYS = ("model", "config", "epoch")
+EVAL_KEYS = (*MODEL_KEYS, "data_hash")
+TRAINING_KEYS = (*EVAL_KEYS, "optimizer", "scheduler", "early_stop", "rng", "history")
+HISTORY_FIELDS = ("epoch", "loss", "val_loss", "val_accuracy", "val_f1", "val_precision", "val_recall",
+                  "lr", "best", "seconds")
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """The named files of a run folder."""
+
+    root: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "root", Path(self.root))
+
+    config = property(lambda self: self.root / "config.yaml")
+    manifest = property(lambda self: self.root / "split_manifest.json")
+    history = property(lambda self: self.root / "history.csv")
+    last = property(lambda self: self.root / "last.pt")
+    best = property(lambda self: self.root / "best.pt")
+    metrics = property(lambda self: self.root / "metrics.json")
+    spike_rates = property(lambda self: self.root / "spike_rates.json")
+    report = property(lambda self: self.root / "report.md")
+
+    def png(self, name):
+        return self.root / f"{name}.png"
+
+
+# ---------------------------------------------------------------- checkpoints
+
+def save_checkpoint(state, path):
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_checkpoint(path, keys=MODEL_KEYS):
+    """A checkpoint dict holding at least `keys`; any damage is a PedsnnError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise PedsnnError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, garbage bytes, foreign pickle: all mean "damaged"
+        raise PedsnnError(f"{path}: damaged checkpoint, cannot be read ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0] if str(e) else 'no detail'}); delete it to start over") from None
+    if not isinstance(state, dict):
+        raise PedsnnError(f"{path}: damaged checkpoint (not a checkpoint dict)")
+    missing = [k for k in keys if k not in state]
+    if missing:
+        raise PedsnnError(f"{path}: damaged checkpoint (missing {', '.join(missing)})")
+    return state
+
+
+def saved_config(state, path):
+    """The Config a checkpoint was trained with."""
+    return config_mod.from_dict(state["config"], source=f"{path} (saved config)")
+
+
+def model_from_checkpoint(state, path, device="cpu", cfg=None):
+    """(model in eval mode on `device`, Config) from a loaded checkpoint dict; `cfg` (default: the
+    saved one) chooses the backend."""
+    cfg = config_mod.from_dict({"device": str(device)}, base=cfg or saved_config(state, path), source=f"{path}")
+    device = check_device(device)
+    model = ConvSNN.from_config(cfg)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise PedsnnError(f"{path}: checkpoint weights do not fit the Conv-SNN ({str(e).splitlines()[0]})") from None
+    return model.to(device).eval(), cfg
+
+
+def load_model(path, device="cpu"):
+    """(model in eval mode on `device`, Config) from a best.pt / last.pt checkpoint."""
+    return model_from_checkpoint(load_checkpoint(path), path, device)
+
+
+# ---------------------------------------------------------------- history and JSON files
+
+def write_history(history, path):
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for row in history:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def read_history(path):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: (r[k] == "True" if k == "best" else int(r[k]) if k == "epoch" else float(r[k])) for k in r}
+            for r in rows]
+
+
+def stop_reason(history, epochs, patience, delta):
+    """Why training ends after the last epoch of `history` (None: it goes on): `patience` epochs in a
+    row without a val-accuracy gain > `delta`, or the last of `epochs`. Derived from the history, so
+    a resumed run with a larger `epochs` goes on, and a report needs nothing else."""
+    bad = next((i for i, h in enumerate(reversed(history)) if h["best"]), len(history))
+    if bad >= patience:
+        return f"early stopping: no val-accuracy gain > {delta} for {bad} epochs"
+    if history and history[-1]["epoch"] >= epochs:
+        return f"reached max epochs ({epochs})"
+    return None
+
+
+def write_json(path, obj):
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def read_json(path, default=None):
+    path = Path(path)
+    return json.loads(path.read_text()) if path.is_file() else default
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, (np.ndarray, torch.Tensor)):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
