@@ -6,14 +6,12 @@ membranes as inputs and outputs. NIR: avg-pool models only (NIR has no max pooli
 LIF at dt = 1e-4. See pedsnn/model/export.py and docs/model.md.
 """
 
-from pathlib import Path
-
 from .errors import PedsnnError
+from .model.export import FORMATS, export
+from .runs import load_model
 
 
 def add_arguments(p):
-    from .model.export import FORMATS
-
     p.add_argument("checkpoint", help="best.pt / last.pt of a run")
     p.add_argument("--format", required=True, choices=FORMATS, help="onnx or nir (nir: models trained with --pool avg)")
     p.add_argument("--out", required=True, help="output file (e.g. model.onnx, model.nir)")
@@ -22,11 +20,6 @@ def add_arguments(p):
 
 
 def main(args):
-    from .model.export import export
-    from .train import load_model
-
-    if not Path(args.checkpoint).is_file():
-        raise PedsnnError(f"{args.checkpoint}: checkpoint not found")
     model, cfg = load_model(args.checkpoint)
     T = args.T or cfg.T
     if T < 1:

@@ -27,10 +27,10 @@ def reference(model, x):
     any membrane (before firing) to the threshold, computed alongside in the model's dtype."""
     margins = []
 
-    def step(v, i, **lif):
-        h = (0 if v is None else v) + (-((0 if v is None else v) - lif["v_leak"]) + i) / lif["tau"]
-        margins.append((h - lif["v_th"]).abs().flatten(1).amin(1))
-        return lif_step(v, i, **lif)
+    def step(i, v, p):
+        h = (0 if v is None else v) + (-((0 if v is None else v) - p.v_leak) + i) / p.tau
+        margins.append((h - p.v_th).abs().flatten(1).amin(1))
+        return lif_step(i, v, p)
 
     lif_step, spikes = convsnn.lif_step, {}
     convsnn.lif_step = step

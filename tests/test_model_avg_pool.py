@@ -8,6 +8,7 @@ import torch
 
 from pedsnn import config
 from pedsnn.errors import PedsnnError
+from pedsnn.model import backend as backends
 from pedsnn.model.convsnn import ConvSNN
 from test_model_equivalence import TOL, clips, randomised_model, run_both, spike_rates_reference
 
@@ -32,7 +33,22 @@ def test_avg_pool_inference_equals_reference_and_differs_from_max():
         mx = copy.deepcopy(avg)
         mx.pool = "max"
         assert (mx.forward_fast(x) - avg.forward_fast(x)).abs().max() > 1e-3  # the key really changes the model
-    assert not avg.kernels(x)  # the C++ kernels pool by max only: avg takes the PyTorch paths
+
+
+def test_avg_pool_resolves_auto_to_torch_and_refuses_cpp():
+    # the C++ kernels pool by max only: auto picks torch (what metrics.json records), cpp is an error
+    assert ConvSNN(backend="auto", pool="avg").backend == "torch"
+    assert backends.resolve("auto", "cpu", "avg") == "torch"
+    with pytest.raises(PedsnnError, match="backend 'cpp': the C\\+\\+ kernels do max pooling only.*pool: avg") as e:
+        ConvSNN(backend="cpp", pool="avg")
+    assert len(str(e.value).splitlines()) == 1
+    avg = ConvSNN(pool="avg")
+    avg.backend = "torch"  # setting the backend goes through the same rule
+    with pytest.raises(PedsnnError, match="max pooling only"):
+        avg.backend = "cpp"
+    assert avg.backend == "torch"
+    with pytest.raises(PedsnnError, match="max pooling only"):
+        ConvSNN.from_config(config.from_dict({"pool": "avg", "backend": "cpp"}))
 
 
 def test_pool_config_key_reaches_the_model_and_is_checked():

@@ -57,3 +57,27 @@ def test_estimate_of_a_model_uses_its_recorded_spikes():
     rates = model.spike_rates(x)
     assert e["layers"]["fc1"]["input_rate"] == pytest.approx(rates["lif3"])
     assert e["layers"]["fc_out"]["snn_ops"] == pytest.approx(rates["lif_fc"] * 3 * 256 * 2)
+
+
+def test_a_run_of_an_avg_pool_model_records_torch_and_the_energy_estimate(tmp_path):
+    # the C++ kernels pool by max only: `auto` resolves to torch for an avg-pool model, and
+    # metrics.json (train's and evaluate's) says so; both carry the energy block, the report its table
+    import json
+
+    from pedsnn import train as train_mod
+    from pedsnn.cli import main as cli
+    from test_train_fixtures import tiny_config, write_dataset
+
+    torch.set_num_threads(1)
+    write_dataset(tmp_path / "data")
+    run = tmp_path / "run"
+    train_mod.train(tiny_config(tmp_path / "data", epochs=1, pool="avg"), run, progress=False, log=lambda *a: None)
+    own = json.loads((run / "metrics.json").read_text())
+    assert own["backend"] == "torch"
+    e = own["energy"]
+    assert e["estimate"] is True and set(e["layers"]) == {"conv1", "conv2", "conv3", "fc1", "fc_out"}
+    assert e["n_clips"] > 0 and e["snn_uj"] > 0 and e["ann_uj"] > e["snn_uj"]
+    report = (run / "report.md").read_text()
+    assert "## Synaptic operations and energy estimate" in report and "SNN µJ (estimate)" in report
+    assert cli(["evaluate", str(run / "best.pt"), "--out", str(tmp_path / "ev")]) == 0
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text()) == own

@@ -51,7 +51,7 @@ class EvalStep(nn.Module):
         for name, (w, b) in folded_layers(model).items():
             self.register_buffer(f"{name}_w", w)
             self.register_buffer(f"{name}_b", b)
-        self.tau, self.v_th, self.v_leak = model.tau, model.v_th, model.v_leak
+        self.tau, self.v_th, self.v_leak = model.lif.tau, model.lif.v_th, model.lif.v_leak
         self.pool = model.pool
 
     def lif(self, v, i):
@@ -139,8 +139,8 @@ def to_nir(model, T):
 
     def lif(shape):
         full = lambda v: np.full(shape, v, dtype=dtype)  # noqa: E731
-        return nir.LIF(tau=full(model.tau * DT), r=full(1.0), v_leak=full(model.v_leak),
-                       v_threshold=full(model.v_th), v_reset=full(model.v_leak))
+        return nir.LIF(tau=full(model.lif.tau * DT), r=full(1.0), v_leak=full(model.lif.v_leak),
+                       v_threshold=full(model.lif.v_th), v_reset=full(model.lif.v_leak))
 
     nodes, size = {"input": nir.Input(input_type={"input": np.array([1, 64, 64])})}, 64
     for k in range(3):
