@@ -1,7 +1,6 @@
 """prepare(): oversampling, augmentation on JAAD training clips only, class weights, datasets
 and seeded loaders that do not depend on the worker count."""
 
-import json
 
 import numpy as np
 import pytest
