@@ -17,6 +17,7 @@ frame_idx. `read_npz` also accepts float32 t and p in {0, 1} (as in v2e_referenc
 """
 
 import json
+import os
 from pathlib import Path
 
 import h5py
@@ -159,3 +160,133 @@ def read_npz(path, with_frame_idx=False):
         raise PedsnnError(f"{path}: arrays t, x, y, p must be 1-D of equal length")
     events = _as_events(t.astype(np.float64), x, y, p, path)
     return (events, frame_idx) if with_frame_idx else events
+
+
+# --- streaming writer ---------------------------------------------------------------------------
+
+# "gzip": deflate level 1 after HDF5's shuffle filter, both built into every HDF5, so plain h5py
+# reads the file; measured on converted vtest.avi events (`pedsnn bench convert`, "h5_codecs"):
+# 2x less CPU than h5py's default gzip level 4 without shuffle, and a smaller file.
+# "blosc": Blosc LZ4 with byte shuffle, ~3x less CPU again but a 2x larger file, and readers need
+# `import hdf5plugin` before h5py can decode it.
+EVENT_CODECS = ("gzip", "blosc")
+GZIP_LEVEL = 1
+CHUNK_ROWS = 16384
+
+
+def _shuffled_deflate(block, level=GZIP_LEVEL):
+    """One chunk as HDF5's shuffle + deflate filters store it (zlib releases the GIL while it works)."""
+    import zlib
+
+    b = np.ascontiguousarray(block).view(np.uint8).reshape(-1, block.dtype.itemsize)
+    return zlib.compress(np.ascontiguousarray(b.T), level)
+
+
+class EventFileWriter:
+    """Events appended to a v2e-layout HDF5 file (the same datasets as `write_h5`) by a background
+    thread, so the caller (the emulator) never waits for the row conversion or the compression.
+
+    `add(events)` queues a block (a bounded queue: memory stays small on long clips) and returns;
+    `close(frame_idx)` waits for the thread, writes `frame_idx`, and re-raises any error the thread
+    met. `n_events` / `n_on` count what was added. codec: see EVENT_CODECS. The file is built under a
+    temporary name beside `path` and renamed by `close` (atomic, like `write_h5`).
+    """
+
+    def __init__(self, path, attrs=None, codec="gzip", exact_t=True, chunk_rows=CHUNK_ROWS, queue_blocks=8):
+        import queue
+        import threading
+
+        if codec not in EVENT_CODECS:
+            raise PedsnnError(f"{path}: unknown events codec {codec!r}; choose one of {', '.join(EVENT_CODECS)}")
+        self.path, self.attrs, self.codec, self.exact_t = Path(path), attrs or {}, codec, exact_t
+        self.chunk_rows = int(chunk_rows)
+        self.n_events = self.n_on = 0
+        self._tmp = self.path.with_name(f".{self.path.name}.tmp-writer")
+        self._queue = queue.Queue(maxsize=queue_blocks)
+        self._error = None
+        self._pending = []  # (rows, t) not yet a whole chunk (gzip path)
+        self._n_pending = 0
+        self._file = self._open()
+        self._thread = threading.Thread(target=self._work, name="pedsnn-event-writer", daemon=True)
+        self._thread.start()
+
+    def _open(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = h5py.File(self._tmp, "w")
+        if self.codec == "gzip":
+            kw = dict(compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+        else:
+            import hdf5plugin
+
+            kw = dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        c = self.chunk_rows
+        f.create_dataset("events", shape=(0, 4), dtype=np.uint32, maxshape=(None, 4), chunks=(c, 4), **kw)
+        if self.exact_t:
+            f.create_dataset("events_t", shape=(0,), dtype=np.float64, maxshape=(None,), chunks=(c,), **kw)
+        for key, value in self.attrs.items():
+            f.attrs[key] = value if isinstance(value, (str, int, float, bool, np.number)) else json.dumps(value)
+        return f
+
+    def add(self, events):
+        self._raise()
+        if len(events):
+            self.n_events += len(events)
+            self.n_on += int(np.count_nonzero(events["p"] > 0))
+            self._queue.put(events)
+
+    def close(self, frame_idx=None):
+        """Finish the file and move it into place; the thread's error, if any, is raised here."""
+        self._queue.put(None)
+        self._thread.join()
+        try:
+            self._raise()
+            self._write_rows(final=True)
+            if frame_idx is not None:
+                self._file.create_dataset("frame_idx", data=np.asarray(frame_idx, np.uint64), compression="gzip")
+            self._file.close()
+            os.replace(self._tmp, self.path)
+        finally:
+            self._file.close()
+            self._tmp.unlink(missing_ok=True)
+
+    def _raise(self):
+        if self._error is not None:
+            raise self._error
+
+    def _work(self):
+        while True:
+            events = self._queue.get()
+            if events is None:
+                return
+            if self._error is None:
+                try:
+                    rows, t = _rows(events, self.path)
+                    self._pending.append((rows, t))
+                    self._n_pending += len(rows)
+                    self._write_rows()
+                except Exception as e:  # kept for the caller; the queue still drains so add() never blocks
+                    self._error = e
+
+    def _write_rows(self, final=False):
+        """Write the pending rows: whole chunks (all of them when `final`)."""
+        c = self.chunk_rows
+        n = self._n_pending if final else self._n_pending // c * c
+        if n == 0:
+            return
+        rows = np.concatenate([r for r, _ in self._pending])
+        t = np.concatenate([t for _, t in self._pending])
+        self._pending = [(rows[n:], t[n:])] if n < len(rows) else []
+        self._n_pending = len(rows) - n
+        ds = self._file["events"]
+        start = ds.shape[0]  # a multiple of the chunk size until the final write
+        datasets = [(ds, rows[:n])] + ([(self._file["events_t"], t[:n])] if self.exact_t else [])
+        for d, data in datasets:
+            d.resize(start + n, axis=0)
+            if self.codec != "gzip":
+                d[start:] = data
+                continue
+            for lo in range(0, n, c):  # compressed here, stored as is: HDF5's own filters are not run
+                block = data[lo:lo + c]
+                if len(block) < c:  # the edge chunk is stored whole
+                    block = np.concatenate([block, np.zeros((c - len(block),) + block.shape[1:], block.dtype)])
+                d.id.write_direct_chunk((start + lo,) + (0,) * (data.ndim - 1), _shuffled_deflate(block))

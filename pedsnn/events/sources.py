@@ -201,6 +201,69 @@ def open_source(path, fps=None, on_corrupt="stop", max_frames=None) -> FrameSour
     return VideoSource(path, fps, on_corrupt, max_frames)
 
 
+class prefetch:
+    """Iterate `items` in a background thread, `depth` items ahead: a video's decoding (OpenCV
+    releases the GIL) overlaps with the caller's work on the previous frames.
+
+    Yields the same items in the same order; an exception raised by the iteration (a corrupt
+    frame, say) is raised in the caller at the item where it occurred. Closing the generator (or
+    leaving the loop) stops the thread.
+    """
+
+    _END = object()
+
+    def __init__(self, items, depth=2):
+        import queue
+        import threading
+
+        self._items = items
+        self._queue = queue.Queue(maxsize=max(1, int(depth)))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._work, name="pedsnn-prefetch", daemon=True)
+        self._thread.start()
+
+    def _put(self, item):
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def _work(self):
+        it = iter(self._items)
+        try:
+            for item in it:
+                if not self._put((item, None)):
+                    return
+        except BaseException as e:  # handed to the caller
+            self._put((None, e))
+            return
+        finally:
+            if hasattr(it, "close"):  # a generator: its own clean-up (VideoCapture.release) runs here
+                it.close()
+        self._put((self._END, None))
+
+    def __iter__(self):
+        try:
+            while True:
+                item, error = self._queue.get()
+                if error is not None:
+                    raise error
+                if item is self._END:
+                    return
+                yield item
+        finally:
+            self.close()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join()
+
+
 def is_video_file(path) -> bool:
     return Path(path).suffix.lower() in VIDEO_EXTS
 
@@ -213,4 +276,5 @@ __all__ = [
     "list_frame_files",
     "is_video_file",
     "check_fps",
+    "prefetch",
 ]
