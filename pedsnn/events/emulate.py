@@ -129,24 +129,42 @@ def draw_pixel_parameters(rng, shape, pos_thres, neg_thres, sigma_thres, leak_on
     return out[0], out[1], rate
 
 
-def draw_normal_f32(rng, shape, out=None):
+def draw_normal_f32(rng, shape, out=None, work=None):
     """Standard normal float32 draws by the Box-Muller transform (exact N(0,1); 3x faster here than
-    numpy's float32 ziggurat, which matters because the leak needs one draw per pixel per frame)."""
+    numpy's float32 ziggurat, which matters because the leak needs one draw per pixel per frame).
+    work: an optional float32 scratch array of at least 3 * ceil(n / 2) elements, reused between
+    calls (fresh multi-MB temporaries cost page faults); the numbers do not depend on it."""
     n = int(np.prod(shape))
     m = (n + 1) // 2
-    u = rng.random(2 * m, dtype=np.float32)
-    u1, u2 = u[:m], u[m:]
+    if work is None:
+        work = np.empty(3 * m, np.float32)
+    u = rng.random(dtype=np.float32, out=work[: 2 * m])
+    u1, u2, c = u[:m], u[m:], work[2 * m: 2 * m + n - m]
     np.subtract(_F32(1), u1, out=u1)  # (0, 1]: log never sees 0
     r = np.sqrt(np.multiply(np.log(u1, out=u1), _F32(-2), out=u1), out=u1)
     a = np.multiply(u2, _F32(2 * math.pi), out=u2)
     z = np.empty(n, np.float32) if out is None else out.reshape(-1)
-    np.multiply(r[: n - m], np.cos(a[: n - m]), out=z[m:])
+    np.multiply(r[: n - m], np.cos(a[: n - m], out=c), out=z[m:])
     np.multiply(r, np.sin(a, out=a), out=z[:m])
     return z.reshape(shape)
 
 
 def draw_uniform_f32(rng, shape):
     return rng.random(shape, dtype=np.float32)
+
+
+_NOISE_EXECUTOR = None
+
+
+def _noise_executor():
+    """One background thread per process for the emulators' noise draws (NumPy releases the GIL
+    while it fills and transforms the arrays)."""
+    global _NOISE_EXECUTOR
+    if _NOISE_EXECUTOR is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _NOISE_EXECUTOR = ThreadPoolExecutor(1, thread_name_prefix="pedsnn-noise")
+    return _NOISE_EXECUTOR
 
 
 def _floor_div_exact(a, b):
@@ -183,12 +201,15 @@ class EventEmulator:
     float64) or "float64" (the same sub-steps computed in float64, exact on long clips where float32
     resolution degrades: 2 µs at 30 s, 8 µs at 100 s).
     leak_jitter_fraction, noise_rate_cov_decades: v2e's leak-noise constants (0.1 and 0.1).
+    threads: 2 draws the next frame's leak and shot noise in a background thread while this frame
+    is processed (for one long clip on a free core); the same draws in the same order, so the events
+    are identical to threads=1.
     Attributes after construction: pos_thres / neg_thres (float32 per-pixel arrays), params (dict).
     """
 
     def __init__(self, width, height, pos_thres=0.15, neg_thres=0.15, sigma_thres=0.03, cutoff_hz=15.0,
                  leak_rate_hz=0.01, shot_noise_rate_hz=0.0, refractory_period_s=0.0, seed=None, *,
-                 leak_jitter_fraction=0.1, noise_rate_cov_decades=0.1, model="v2e", timestamps="float32"):
+                 leak_jitter_fraction=0.1, noise_rate_cov_decades=0.1, model="v2e", timestamps="float32", threads=1):
         if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))) \
                 or width < 1 or height < 1 or width > 65535 or height > 65535:
             raise PedsnnError(f"EventEmulator: width and height must be integers in 1..65535, got {width}x{height}")
@@ -215,6 +236,9 @@ class EventEmulator:
         self.leak_jitter_fraction = _check_number("leak_jitter_fraction", leak_jitter_fraction)
         self.noise_rate_cov_decades = _check_number("noise_rate_cov_decades", noise_rate_cov_decades)
         self.model, self.timestamps, self.seed = model, timestamps, seed
+        if threads not in (1, 2):
+            raise PedsnnError(f"EventEmulator: threads must be 1 or 2, got {threads!r}")
+        self.threads = threads
 
         self._rng = np.random.default_rng(seed)
         self.pos_thres, self.neg_thres, self.noise_rate = draw_pixel_parameters(
@@ -243,7 +267,9 @@ class EventEmulator:
         self._buf_a = np.empty(shape, self._dtype)
         self._buf_b = np.empty(shape, self._dtype)
         self._diff = np.empty(shape, self._dtype)
-        self._leak = np.empty(shape, np.float32)
+        self._leak = [np.empty(shape, np.float32), np.empty(shape, np.float32)]  # two: one may be in the thread
+        self._normal_work = np.empty(3 * ((self.width * self.height + 1) // 2), np.float32)
+        self._noise_next = None  # threads=2: the future of the next frame's noise draws
         self.t_previous = None
         self.frame_counter = 0
         self._timestamp_mem = None
@@ -327,6 +353,7 @@ class EventEmulator:
             if self.refractory_period_s > 0:
                 mem_dtype = np.float32 if self.timestamps == "float32" else np.float64
                 self._timestamp_mem = np.full(self.width * self.height, -mem_dtype(self.refractory_period_s), mem_dtype)
+            self._submit_noise()
             return empty_events()
 
         dt = t - self.t_previous
@@ -343,12 +370,13 @@ class EventEmulator:
         else:
             lp[...] = cv2.LUT(u8, self._log_lut) if u8 is not None else self._log(v64)
 
-        if self.noise_rate is not None:
+        if self._noise_next is not None:
+            z, shot_rand = self._noise_next.result()
+        else:
+            z, shot_rand = self._draw_noise(self._leak[self.frame_counter % 2])
+        self._submit_noise()
+        if z is not None:
             # v2e: delta_leak = Δt * (rate * r_pix * (1 - jitter * n)) * θ_on, all float32
-            z = draw_normal_f32(self._rng, lp.shape, out=self._leak)
-            np.multiply(z, _F32(self.leak_jitter_fraction), out=z)
-            np.subtract(_F32(1), z, out=z)
-            np.multiply(self._leak_scale, z, out=z)
             np.multiply(z, _F32(dt), out=z)
             np.multiply(z, self.pos_thres, out=z)
             np.subtract(base, z, out=base)
@@ -372,7 +400,7 @@ class EventEmulator:
         base_flat[idx_off] -= c_off.astype(np.float32) * self._neg_flat[idx_off]
 
         if self.shot_noise_rate_hz > 0:
-            noise_on, noise_off = self._shot_noise(u8, v64, dt)
+            noise_on, noise_off = self._shot_noise(u8, v64, dt, shot_rand)
             noise = self._make_events(np.concatenate([noise_on, noise_off]),
                                       np.zeros(len(noise_on) + len(noise_off), np.int64),
                                       np.repeat(np.array([1, -1], np.int8), [len(noise_on), len(noise_off)]),
@@ -384,6 +412,25 @@ class EventEmulator:
 
         self.t_previous = t
         return events
+
+    def _draw_noise(self, leak):
+        """This frame's random draws, in v2e's order: the leak's rate factor (rate r_pix (1 - jitter
+        n), into `leak`) and the shot-noise uniforms; None for those that are off."""
+        z = rand = None
+        if self.noise_rate is not None:
+            z = draw_normal_f32(self._rng, leak.shape, out=leak, work=self._normal_work)
+            np.multiply(z, _F32(self.leak_jitter_fraction), out=z)
+            np.subtract(_F32(1), z, out=z)
+            np.multiply(self._leak_scale, z, out=z)
+        if self.shot_noise_rate_hz > 0:
+            rand = draw_uniform_f32(self._rng, (self.height, self.width)).reshape(-1)
+        return z, rand
+
+    def _submit_noise(self):
+        """threads=2: start drawing the next frame's noise (its buffer is not the one in use)."""
+        self._noise_next = None
+        if self.threads == 2 and (self.noise_rate is not None or self.shot_noise_rate_hz > 0):
+            self._noise_next = _noise_executor().submit(self._draw_noise, self._leak[(self.frame_counter + 1) % 2])
 
     def _substep_times(self, t_prev, t, dt, n):
         if self.timestamps == "float32":
@@ -404,8 +451,8 @@ class EventEmulator:
     def _events(self, idx_on, c_on, idx_off, c_off, ts):
         """All sub-steps at once. Sub-step j holds the pixels with count > j, ON then OFF, row-major.
 
-        Sub-step 0 is every active pixel in that order; the pixels with more events are repeated for
-        their steps 1..c-1 and put in step order by a stable (radix) sort on the step index.
+        Sub-step 0 is every active pixel in that order; step j >= 1 is the pixels with count > j, found
+        by filtering the pixels of step j - 1 (no sort: each step's pixels keep their order).
         """
         pix = np.concatenate([idx_on, idx_off])
         n0 = len(pix)
@@ -422,13 +469,15 @@ class EventEmulator:
         ev["t"][:n0] = ts[0]
         ev["x"][:n0], ev["y"][:n0], ev["p"][:n0] = x0, y0, p0
         if n_extra:
-            rep = np.repeat(multi, extra)
-            starts = np.cumsum(extra) - extra
-            level = np.arange(1, n_extra + 1) - np.repeat(starts, extra)
-            key = level.astype(np.int16) if len(ts) < 2**15 else level
-            rep = rep[np.argsort(key, kind="stable")]
-            # after the sort, step j (j >= 1) holds the pixels with extra >= j
-            per_step = np.cumsum(np.bincount(extra, minlength=len(ts))[::-1])[::-1][1:]
+            # step j holds the pixels with extra >= j, in their order: filter the shrinking set
+            parts, rep, ext = [], multi, extra
+            for j in range(1, len(ts)):
+                if j > 1:
+                    keep = ext >= j
+                    rep, ext = rep[keep], ext[keep]
+                parts.append(rep)
+            rep = np.concatenate(parts)
+            per_step = [len(r) for r in parts]
             ev["t"][n0:] = np.repeat(ts[1:], per_step)
             ev["x"][n0:], ev["y"][n0:], ev["p"][n0:] = x0[rep], y0[rep], p0[rep]
         return ev
@@ -455,10 +504,9 @@ class EventEmulator:
         events = self._make_events(np.concatenate(pix_l), np.concatenate(lev_l), np.concatenate(pol_l), ts)
         return events, fin[0], fin[1]
 
-    def _shot_noise(self, u8, v64, dt):
+    def _shot_noise(self, u8, v64, dt, rand):
         """v2e's shot noise: one uniform draw per pixel per frame; ON if it exceeds 1 - p_on, OFF if
         below p_off, with p = (rate/2) Δt (1 - 0.75 inten01) · nominal/actual threshold."""
-        rand = draw_uniform_f32(self._rng, (self.height, self.width)).reshape(-1)
         c = (self.shot_noise_rate_hz / 2) * dt
         if u8 is not None:
             factor = cv2.LUT(u8, c * ((SHOT_NOISE_INTEN_FACTOR - 1) * ((self._levels + 20) / 275.0) + 1))
