@@ -170,6 +170,8 @@ def convert_sequence(
     extra_params=None,
     input_info=None,
     progress=None,
+    events_codec="gzip",
+    emulator_threads=1,
 ) -> dict:
     """Emulate one sequence and write `out_dir/` atomically (see the module docstring).
 
@@ -182,8 +184,9 @@ def convert_sequence(
 
     from . import __version__
     from .events.emulate import EventEmulator, preprocess
+    from .events.io import EventFileWriter
     from .events.render import is_empty_frame, to_source_frames
-    from .events.sources import check_fps
+    from .events.sources import check_fps, prefetch
 
     out_dir = Path(out_dir)
     fps = check_fps(fps, out_dir)
@@ -200,7 +203,7 @@ def convert_sequence(
         tmp.mkdir()
         if keep_rgb:
             (tmp / "rgb").mkdir()
-        for k, item in enumerate(frames):
+        for k, item in enumerate(prefetch(frames)):
             i, frame = item if isinstance(item, tuple) else (k, item)
             frame = _as_bgr(frame, what, i)
             h, w = frame.shape[:2]
@@ -208,10 +211,10 @@ def convert_sequence(
                 first_size = (w, h)
                 W, H = size or default_size(w, h)
                 params["size"] = [W, H]
-                emu = EventEmulator(W, H, **emu_params, seed=seed)
+                emu = EventEmulator(W, H, **emu_params, seed=seed, threads=emulator_threads)
                 attrs = {"fps": fps, "width": W, "height": H, "seed": seed,
                          "emulator": emu_params, "source": str(what)}
-                writer = EventWriter(tmp / "events.h5", attrs=attrs)
+                writer = EventFileWriter(tmp / "events.h5", attrs=attrs, codec=events_codec)
             elif (w, h) != first_size:
                 raise PedsnnError(f"{what}: frame {i} is {w}x{h}, earlier frames are {first_size[0]}x{first_size[1]}")
             if i_prev is not None and i <= i_prev:
@@ -457,6 +460,8 @@ def plan_jobs(args):
                 out_dir=out / name,
                 params=params,
                 run_seed=args.seed,
+                events_codec=getattr(args, "events_codec", "gzip"),
+                emulator_threads=getattr(args, "emulator_threads", 1),
             )
         )
     return jobs, notes
@@ -520,6 +525,8 @@ def run_job(job, progress=None):
         extra_params={"max_frames": src.max_frames, "on_corrupt": src.on_corrupt},
         input_info=info,
         progress=progress,
+        events_codec=job.get("events_codec", "gzip"),
+        emulator_threads=job.get("emulator_threads", 1),
     )
 
 
@@ -605,6 +612,11 @@ def add_arguments(p):
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
+    p.add_argument("--events-codec", choices=("gzip", "blosc"), default="gzip",
+                   help="events.h5 compression: gzip (default; plain h5py reads it) or blosc (LZ4, faster, "
+                        "about 2x larger; readers need `import hdf5plugin`)")
+    p.add_argument("--emulator-threads", type=int, choices=(1, 2), default=1,
+                   help="2: draw each sequence's noise in a second thread (same events; for fewer sequences than cores)")
     p.add_argument("--overwrite", action="store_true", help="replace finished sequences, also ones made with other parameters")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
