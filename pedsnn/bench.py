@@ -1,4 +1,4 @@
-"""`pedsnn bench emulator|train|stream --out FILE.json`: each benchmark writes its own section
+"""`pedsnn bench emulator|convert|train|stream --out FILE.json`: each benchmark writes its own section
 and keeps the other sections already in FILE (so one JSON file collects all of them).
 
 `stream` runs a randomly initialised model on a synthetic moving blob unless --checkpoint and
@@ -12,13 +12,14 @@ from .atomic import atomic_path
 
 
 def add_arguments(p):
-    p.add_argument("what", nargs="+", choices=["emulator", "train", "stream"])
+    p.add_argument("what", nargs="+", choices=["emulator", "convert", "train", "stream"])
     p.add_argument("--out", required=True, help="JSON file (sections are merged into it)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (train/stream)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (smoke test)")
     p.add_argument("--checkpoint", help="stream: a trained model (best.pt / last.pt) instead of a random one")
     p.add_argument("--source", help="stream: DVS frames to replay (anything pedsnn predict reads)")
-    p.add_argument("--frames", type=int, default=None, help="stream: frames timed (default 600, --quick 60)")
+    p.add_argument("--frames", type=int, default=None, help="stream: frames timed (default 600, --quick 60); "
+                   "convert: frames per clip (default 150, --quick 30)")
 
 
 def main(args):
@@ -29,6 +30,10 @@ def main(args):
             from .events.bench import bench_emulator
 
             result.update(bench_emulator(quick=args.quick))
+        elif what == "convert":
+            from .events.bench_convert import bench_convert
+
+            result.update(bench_convert(quick=args.quick, n_frames=args.frames))
         elif what == "stream":
             from .model.bench import bench_stream
 
