@@ -1,7 +1,8 @@
 """`pedsnn bench emulator`: the fast emulator against the torch reference (v2e's way), side by side.
 
 Real footage (`../shared/data/video/vtest.avi`, 10 fps) is decoded and pre-processed once, then
-each emulator runs the same frames on one thread with the default (paper) parameters and the same
+each emulator runs the same frames on one thread (and the fast one again with threads=2: its noise
+drawn in a second thread, `fast_threads2_fps`) with the default (paper) parameters and the same
 seed; only `generate_events` is timed. The events of the two must be identical.
 The *_fps fields are wall-clock; *_fps_cpu divide by the process's CPU time instead, which is the
 fairer single-core figure when other jobs share the machine.
@@ -52,16 +53,27 @@ def bench_size(bgr_frames, fps, width, height, seed=0):
     frames = [preprocess(f, width, height) for f in bgr_frames]
     fast_s, fast_cpu, fast_ev = _run(EventEmulator(width, height, seed=seed), frames, fps)
     ref_s, ref_cpu, ref_ev = _run(ReferenceEmulator(width, height, seed=seed), frames, fps)
+    two_s, two_cpu, two_ev = _run(EventEmulator(width, height, seed=seed, threads=2), frames, fps)
     for i, (a, b) in enumerate(zip(fast_ev, ref_ev)):
         if not np.array_equal(a, b):
             raise AssertionError(f"emulator bench {width}x{height}: frame {i}: fast and reference events differ "
                                  f"({len(a)} vs {len(b)} events)")
+        if not np.array_equal(a, two_ev[i]):
+            raise AssertionError(f"emulator bench {width}x{height}: frame {i}: threads=2 changes the events")
     n_events = sum(len(e) for e in fast_ev)
     return {"width": width, "height": height, "frames": len(frames), "video_fps": fps, "threads": 1,
             "reference_fps": round(len(frames) / ref_s, 2), "fast_fps": round(len(frames) / fast_s, 2),
             "ratio": round(ref_s / fast_s, 2), "events_per_frame": round(n_events / (len(frames) - 1), 1),
             "reference_fps_cpu": round(len(frames) / ref_cpu, 2), "fast_fps_cpu": round(len(frames) / fast_cpu, 2),
-            "identical_events": True}
+            "fast_threads2_fps": round(len(frames) / two_s, 2), "identical_events": True,
+            "loadavg": _loadavg()}
+
+
+def _loadavg():
+    try:
+        return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return None
 
 
 def bench_emulator(quick=False):

@@ -160,6 +160,7 @@ def h5_codecs(events_path, n_events=2_000_000):
         for name, kw in options.items():
             for chunk in (16384, 65536):
                 p = Path(tmp) / "c.h5"
+                chunk = max(1, min(chunk, len(rows)))  # a tiny clip: one chunk
                 c0 = time.process_time()
                 with h5py.File(p, "w") as f:
                     f.create_dataset("events", data=rows, chunks=(chunk, 4), **kw)

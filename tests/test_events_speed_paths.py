@@ -1,0 +1,104 @@
+"""The fast conversion paths give the same results: background event writer, decode prefetch,
+the emulator's noise thread; and `pedsnn bench convert`'s JSON shape."""
+
+import h5py
+import numpy as np
+import pytest
+
+from pedsnn.errors import PedsnnError
+from pedsnn.events import EVENT_DTYPE, read_h5, write_h5
+from pedsnn.events.emulate import EventEmulator
+from pedsnn.events.io import EventFileWriter
+from pedsnn.events.sources import prefetch
+
+
+def blocks(n_blocks=6, n=5000, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_blocks):
+        e = np.empty(n + k, EVENT_DTYPE)
+        e["t"] = np.sort(rng.uniform(k, k + 1, n + k))
+        e["x"], e["y"], e["p"] = rng.integers(0, 960, n + k), rng.integers(0, 540, n + k), rng.choice([-1, 1], n + k)
+        out.append(e)
+    return out
+
+
+def test_background_writer_file_equals_write_h5_and_opens_with_plain_h5py(tmp_path):
+    bl = blocks()
+    w = EventFileWriter(tmp_path / "e.h5", attrs={"fps": 10.0, "emulator": {"a": 1}}, chunk_rows=1024)
+    for b in bl:
+        w.add(b)
+    assert not (tmp_path / "e.h5").exists()  # only complete files appear
+    w.close(frame_idx=[0, 3, 7])
+    ev = np.concatenate(bl)
+    write_h5(tmp_path / "ref.h5", ev, frame_idx=[0, 3, 7])
+    back, fi = read_h5(tmp_path / "e.h5", with_frame_idx=True)
+    assert np.array_equal(back, ev) and fi.tolist() == [0, 3, 7]
+    assert (w.n_events, w.n_on) == (len(ev), int((ev["p"] > 0).sum()))
+    with h5py.File(tmp_path / "e.h5") as f, h5py.File(tmp_path / "ref.h5") as g:
+        assert f["events"].compression == "gzip" and f["events"].shuffle  # built-in filters only
+        assert np.array_equal(f["events"][()], g["events"][()])
+        assert np.array_equal(f["events"][1000:1100], g["events"][1000:1100])  # chunk boundaries
+        assert f.attrs["fps"] == 10.0 and f.attrs["emulator"] == '{"a": 1}'
+
+
+def test_background_writer_blosc_round_trips(tmp_path):
+    pytest.importorskip("hdf5plugin")
+    bl = blocks(3)
+    w = EventFileWriter(tmp_path / "e.h5", codec="blosc")
+    for b in bl:
+        w.add(b)
+    w.close()
+    assert np.array_equal(read_h5(tmp_path / "e.h5"), np.concatenate(bl))
+
+
+def test_background_writer_reports_bad_events_and_leaves_no_file(tmp_path):
+    with pytest.raises(PedsnnError, match="codec"):
+        EventFileWriter(tmp_path / "e.h5", codec="zip")
+    bad = blocks(1)[0]
+    bad["p"][3] = 0
+    w = EventFileWriter(tmp_path / "e.h5")
+    w.add(bad)
+    with pytest.raises(PedsnnError, match="polarities"):
+        w.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_prefetch_yields_the_same_items_and_passes_errors_on():
+    def items():
+        yield from range(5)
+        raise PedsnnError("frame 5 cannot be decoded")
+
+    got = []
+    with pytest.raises(PedsnnError, match="frame 5"):
+        for x in prefetch(items()):
+            got.append(x)
+    assert got == list(range(5))
+    assert list(prefetch(iter(range(100)), depth=3)) == list(range(100))
+
+
+@pytest.mark.parametrize("kw", [{}, {"shot_noise_rate_hz": 5.0}, {"refractory_period_s": 0.01, "shot_noise_rate_hz": 1.0}])
+def test_noise_thread_gives_the_same_events(kw):
+    rng = np.random.default_rng(1)
+    frames = [rng.uniform(0, 255, (36, 64)).astype(np.float32) for _ in range(8)]
+    a, b = EventEmulator(64, 36, seed=4, **kw), EventEmulator(64, 36, seed=4, threads=2, **kw)
+    for i, f in enumerate(frames):
+        assert np.array_equal(a.generate_events(f, i / 30), b.generate_events(f, i / 30))
+    with pytest.raises(PedsnnError, match="threads"):
+        EventEmulator(64, 36, threads=3)
+
+
+@pytest.mark.slow
+def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
+    from pedsnn.events import bench_convert
+
+    if not bench_convert.VIDEO.is_file():
+        pytest.skip("benchmark video not found")
+    monkeypatch.setattr(bench_convert, "IN_SIZE", (192, 108))
+    monkeypatch.setattr(bench_convert, "OUT_SIZE", (96, 54))
+    out = bench_convert.bench_convert(quick=True, n_frames=6, workers=(1,))["convert"]
+    run = out["runs"][0]
+    assert run["workers"] == 1 and run["frames"] == 6 and run["baseline_fps"] > 0 and run["pedsnn_fps"] > 0
+    assert set(run["baseline_stage_share"]) == {"decode", "resize", "emulate", "render", "png", "events_h5"}
+    assert abs(sum(run["baseline_stage_share"].values()) - 1) < 0.01 and run["pedsnn_jaad_minutes"] > 0
+    assert any(o["codec"] == "gzip1+shuffle" and o["plain_h5py"] for o in out["h5_codecs"]["options"])
