@@ -18,8 +18,9 @@ The float32/float64 split above is v2e's, and it matters: doing everything in fl
 per-pixel counts on the v2e reference clip; doing it as above reproduces all of them.
 
 Speed: the per-pixel maths of an 8-bit frame goes through 256-entry look-up tables (cv2.LUT), the
-event counts are only evaluated on the pixels whose diff reaches their threshold, and the events of all sub-steps are built at once (np.repeat + a stable sort on the sub-step index) instead
-of v2e's Python loop over sub-steps. `pedsnn.events.reference` keeps the loop (in torch, the way v2e
+event counts are only evaluated on the pixels whose diff reaches their threshold, and the events of all sub-steps are built from the active pixels only (each sub-step's
+pixels filtered from the previous one's) instead of v2e's loop over every pixel per sub-step.
+`threads=2` draws the next frame's noise in a background thread. `pedsnn.events.reference` keeps the loop (in torch, the way v2e
 writes it); a test proves both give identical events.
 
 Shot noise and the refractory period follow v2e's current semantics (off by default): one uniform
