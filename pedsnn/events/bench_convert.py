@@ -54,9 +54,39 @@ def make_clip(path, n_frames):
     return n
 
 
+class SyncWriter:
+    """The baseline's events.h5: h5py's gzip (level 4, no shuffle) in the caller's thread, in blocks
+    of 2M events (the writer `pedsnn convert` used before the background one)."""
+
+    def __init__(self, path, block_events=2_000_000):
+        self.path, self.block_events = Path(path), block_events
+        self.buffer, self.n_buffered, self.started, self.n_events = [], 0, False, 0
+
+    def add(self, events):
+        self.buffer.append(events)
+        self.n_buffered += len(events)
+        self.n_events += len(events)
+        if self.n_buffered >= self.block_events:
+            self._flush()
+
+    def _flush(self, frame_idx=None):
+        from .emulate import empty_events
+        from .io import append_h5, write_h5
+
+        events = np.concatenate(self.buffer) if self.buffer else empty_events()
+        self.buffer, self.n_buffered = [], 0
+        if self.started:
+            append_h5(self.path, events, frame_idx=frame_idx)
+        else:
+            write_h5(self.path, events, frame_idx=frame_idx)
+            self.started = True
+
+    def close(self, frame_idx=None):
+        self._flush(frame_idx)
+
+
 def baseline_sequence(clip, out_dir, seed=0):
     """The synchronous pipeline, timed per stage: {stage: seconds}, frames, events."""
-    from ..convert import EventWriter
     from .emulate import EventEmulator, preprocess
     from .render import to_source_frames
     from .sources import open_source
@@ -65,7 +95,7 @@ def baseline_sequence(clip, out_dir, seed=0):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = dict.fromkeys(("decode", "resize", "emulate", "render", "png", "events_h5"), 0.0)
-    emu, writer = EventEmulator(W, H, seed=seed), EventWriter(out_dir / "events.h5")
+    emu, writer = EventEmulator(W, H, seed=seed), SyncWriter(out_dir / "events.h5")
     src = open_source(clip)
     it, t_prev, n, counts = iter(src), None, 0, []
     clock = time.perf_counter
@@ -123,15 +153,16 @@ def _run_baseline(clips, out_root, workers):
 
 def _run_pedsnn(clips, out_root, workers, codec="gzip", emulator_threads=1):
     from ..convert import run_jobs
+    from .convert import ConvertParams
     from .sources import open_source
 
     jobs = []
     for k, clip in enumerate(clips):
         src = open_source(clip)
-        jobs.append(dict(name=f"clip{k}", source=src, labels=None, labels_info=None, size=OUT_SIZE, seed=k,
-                         emulator_params={}, empty_filter=False, keep_rgb=False,
-                         out_dir=Path(out_root) / f"pedsnn{workers}-{codec}-{emulator_threads}" / f"clip{k}",
-                         params=None, run_seed=0, events_codec=codec, emulator_threads=emulator_threads))
+        params = ConvertParams(src.fps, OUT_SIZE, seed=k)
+        jobs.append(dict(name=f"clip{k}", source=src, labels=None, labels_info=None, params=params, extra={},
+                         record=params.record(), run_seed=0, events_codec=codec, emulator_threads=emulator_threads,
+                         out_dir=Path(out_root) / f"pedsnn{workers}-{codec}-{emulator_threads}" / f"clip{k}"))
     start = time.perf_counter()
     frames = sum(m["counts"]["source_frames"] for _, m in run_jobs(jobs, workers, show_progress=False))
     return time.perf_counter() - start, frames

@@ -188,7 +188,7 @@ class EventFileWriter:
 
     `add(events)` queues a block (a bounded queue: memory stays small on long clips) and returns;
     `close(frame_idx)` waits for the thread, writes `frame_idx`, and re-raises any error the thread
-    met. `n_events` / `n_on` count what was added. codec: see EVENT_CODECS. The file is built under a
+    met; `abort()` stops the thread and leaves no file. `n_events` / `n_on` count what was added. codec: see EVENT_CODECS. The file is built under a
     temporary name beside `path` and renamed by `close` (atomic, like `write_h5`).
     """
 
@@ -242,12 +242,24 @@ class EventFileWriter:
             self._raise()
             self._write_rows(final=True)
             if frame_idx is not None:
-                self._file.create_dataset("frame_idx", data=np.asarray(frame_idx, np.uint64), compression="gzip")
+                fi = np.asarray(frame_idx)
+                if fi.ndim != 1 or (len(fi) and (fi.min() < 0 or fi.max() > self.n_events or np.any(np.diff(fi) < 0))):
+                    raise PedsnnError(f"{self.path}: frame_idx must be a non-decreasing 1-D array of event counts "
+                                      f"in 0..{self.n_events}")
+                self._file.create_dataset("frame_idx", data=fi.astype(np.uint64), compression="gzip")
             self._file.close()
             os.replace(self._tmp, self.path)
         finally:
             self._file.close()
             self._tmp.unlink(missing_ok=True)
+
+    def abort(self):
+        """Stop without a file (the caller failed): the queued blocks are dropped."""
+        self._error = self._error or PedsnnError(f"{self.path}: writing aborted")  # the thread skips the rest
+        self._queue.put(None)
+        self._thread.join()
+        self._file.close()
+        self._tmp.unlink(missing_ok=True)
 
     def _raise(self):
         if self._error is not None:
