@@ -102,3 +102,54 @@ def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
     assert set(run["baseline_stage_share"]) == {"decode", "resize", "emulate", "render", "png", "events_h5"}
     assert abs(sum(run["baseline_stage_share"].values()) - 1) < 0.01 and run["pedsnn_jaad_minutes"] > 0
     assert any(o["codec"] == "gzip1+shuffle" and o["plain_h5py"] for o in out["h5_codecs"]["options"])
+
+
+def vtest_grey(n=12, size=(160, 90)):
+    import cv2
+
+    from pedsnn.events.bench import VIDEO
+    from pedsnn.events.emulate import preprocess
+
+    if not VIDEO.is_file():
+        pytest.skip("vtest.avi not found")
+    cap = cv2.VideoCapture(str(VIDEO))
+    frames = []
+    while len(frames) < n:
+        ok, f = cap.read()
+        assert ok
+        frames.append(preprocess(f, *size))
+    cap.release()
+    return frames
+
+
+@pytest.mark.parametrize("kw", [{}, {"shot_noise_rate_hz": 20.0}, {"refractory_period_s": 0.01, "shot_noise_rate_hz": 5.0},
+                                {"model": "paper"}, {"timestamps": "float64", "cutoff_hz": 0.0}])
+def test_source_frames_from_the_emulator_counts_equal_the_rendered_events(kw):
+    from pedsnn.events.render import interval_index, source_frame_from_net, to_source_frames
+
+    frames = vtest_grey()
+    frames[6] = np.clip(frames[6] * 1.8, 0, 255)  # a flash: many events per pixel, many sub-steps
+    emu = EventEmulator(160, 90, seed=2, **kw)
+    assert emu.generate_events(frames[0], 0.0).size == 0 and emu.net_counts() is None
+    for i in range(1, len(frames)):
+        t0, t1 = (i - 1) / 10, i / 10
+        events = emu.generate_events(frames[i], t1)
+        net, bounds = emu.net_counts()
+        assert np.all(interval_index(np.array(bounds), np.array([t0, t1])) == 0)  # the counts path is taken
+        want = to_source_frames(events, np.array([t0, t1]), 160, 90)[0]
+        assert np.array_equal(source_frame_from_net(net), want), f"frame {i}"
+        assert np.abs(net).sum() >= abs(int(events["p"].sum())) and len(events) > 0
+
+
+def test_emulate_frames_renders_what_the_events_give():
+    import cv2
+
+    from pedsnn.events.convert import ConvertParams, emulate_frames
+    from pedsnn.events.render import to_source_frames
+
+    bgr = [cv2.cvtColor(f.astype(np.uint8), cv2.COLOR_GRAY2BGR) for f in vtest_grey(8, (320, 180))]
+    steps = list(emulate_frames(bgr, ConvertParams(10, (160, 90), seed=1), threads=2))
+    assert [s.index for s in steps] == list(range(8)) and steps[0].dvs is None
+    for s in steps[1:]:
+        want = to_source_frames(s.events, np.array([(s.index - 1) / 10, s.index / 10]), 160, 90)[0]
+        assert np.array_equal(s.dvs, want)

@@ -30,7 +30,7 @@ from ..errors import PedsnnError
 from . import emulate
 from .emulate import EmulatorParams, EventEmulator, preprocess
 from .io import EventFileWriter
-from .render import is_empty_frame, to_source_frames
+from .render import interval_index, is_empty_frame, source_frame_from_net, to_source_frames
 from .sources import check_fps, prefetch
 
 MANIFEST = "manifest.json"
@@ -152,9 +152,19 @@ def _emulate(frames, params, what, threads):
             raise PedsnnError(f"{what}: frame index {i} after {i_prev}: timestamps must increase")
         t = i / params.fps
         events = emu.generate_events(preprocess(frame, W, H), t)
-        dvs = None if t_prev is None else to_source_frames(events, np.array([t_prev, t]), W, H)[0]
+        dvs = None if t_prev is None else _source_frame(emu, events, t_prev, t)
         yield Step(i, frame, None if t_prev is None else events, dvs, (W, H))
         t_prev, i_prev = t, i
+
+
+def _source_frame(emu, events, t_prev, t):
+    """The interval's SOURCE frame from the emulator's per-pixel counts (no binning of the events);
+    from the events when a sub-step time could fall outside (t_prev, t] (then some events would not
+    count), so the frame is always the one to_source_frames gives."""
+    net, (first, last) = emu.net_counts()
+    if np.all(interval_index(np.array([first, last]), np.array([t_prev, t])) == 0):
+        return source_frame_from_net(net)
+    return to_source_frames(events, np.array([t_prev, t]), emu.width, emu.height)[0]
 
 
 def _as_bgr(frame, what, i):

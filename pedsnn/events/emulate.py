@@ -304,6 +304,7 @@ class EventEmulator:
         self._leak = [np.empty(shape, np.float32), np.empty(shape, np.float32)]  # two: one may be in the thread
         self._normal_work = np.empty(3 * ((self.width * self.height + 1) // 2), np.float32)
         self._noise_next = None  # threads=2: the future of the next frame's noise draws
+        self._counts = None  # the last interval's per-pixel event counts, for net_counts()
         self.t_previous = None
         self.frame_counter = 0
         self._timestamp_mem = None
@@ -388,6 +389,7 @@ class EventEmulator:
                 mem_dtype = np.float32 if self.timestamps == "float32" else np.float64
                 self._timestamp_mem = np.full(self.width * self.height, -mem_dtype(self.refractory_period_s), mem_dtype)
             self._submit_noise()
+            self._counts = None
             return empty_events()
 
         dt = t - self.t_previous
@@ -433,6 +435,7 @@ class EventEmulator:
         base_flat[idx_on] += c_on.astype(np.float32) * self._pos_flat[idx_on]
         base_flat[idx_off] -= c_off.astype(np.float32) * self._neg_flat[idx_off]
 
+        noise_on = noise_off = None
         if self.shot_noise_rate_hz > 0:
             noise_on, noise_off = self._shot_noise(u8, v64, dt, shot_rand)
             noise = self._make_events(np.concatenate([noise_on, noise_off]),
@@ -444,8 +447,24 @@ class EventEmulator:
             base_flat[noise_on] = lp_flat[noise_on]  # a noise event resets the pixel's memory
             base_flat[noise_off] = lp_flat[noise_off]
 
+        self._counts = (idx_on, c_on, idx_off, c_off, noise_on, noise_off, ts)
         self.t_previous = t
         return events
+
+    def net_counts(self):
+        """The last `generate_events` call's events per pixel, ON minus OFF (int32 [height, width]),
+        and the earliest and latest time an event of it can have; None after the first frame.
+        Rendering from these skips binning the events (pedsnn.events.render.source_frame_from_net)."""
+        if self._counts is None:
+            return None
+        idx_on, c_on, idx_off, c_off, noise_on, noise_off, ts = self._counts
+        net = np.zeros(self.width * self.height, np.int32)
+        net[idx_on] += c_on.astype(np.int32)  # each index list holds a pixel once
+        net[idx_off] -= c_off.astype(np.int32)
+        if noise_on is not None:
+            net[noise_on] += 1
+            net[noise_off] -= 1
+        return net.reshape(self.height, self.width), (float(ts.min()), float(ts.max()))
 
     def _draw_noise(self, leak):
         """This frame's random draws, in v2e's order: the leak's rate factor (rate r_pix (1 - jitter

@@ -91,6 +91,15 @@ def to_source_frames(events, frame_times, width, height):
     return frames
 
 
+def source_frame_from_net(net):
+    """uint8 [height, width] from per-pixel net ON - OFF counts of one interval: the frame
+    `to_source_frames` renders from that interval's events."""
+    frame = np.full(np.shape(net), NEUTRAL, np.uint8)
+    frame[net > 0] = 255
+    frame[net < 0] = 0
+    return frame
+
+
 def to_polarity_counts(events, frame_times, width, height):
     """uint16 [len(frame_times) - 1, 2, height, width]: per interval, channel 0 counts OFF events and
     channel 1 ON events (the order of p = 0, 1 in Tonic's and SpikingJelly's frame representations).
