@@ -168,7 +168,9 @@ def plan_jobs(args):
         params = params.for_input(src.width, src.height)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
         jobs.append(dict(name=name, source=src, labels=labels, labels_info=labels_info, params=params,
-                         extra=extra, record=params.record(labels, extra), out_dir=out / name, run_seed=args.seed))
+                         extra=extra, record=params.record(labels, extra), out_dir=out / name, run_seed=args.seed,
+                         # how, not what: these leave the events unchanged, so they stay out of `record`
+                         events_codec=args.events_codec, emulator_threads=args.emulator_threads))
     return jobs, notes
 
 
@@ -218,7 +220,8 @@ def run_job(job, progress=None):
     if job["labels_info"]:
         info["labels"] = job["labels_info"]
     return convert_sequence(src, job["out_dir"], job["params"], job["labels"], extra_params=job["extra"],
-                            input_info=info, progress=progress)
+                            input_info=info, progress=progress, events_codec=job.get("events_codec", "gzip"),
+                            emulator_threads=job.get("emulator_threads", 1))
 
 
 def _worker_init():
@@ -302,6 +305,11 @@ def add_arguments(p):
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
+    p.add_argument("--events-codec", choices=("gzip", "blosc"), default="gzip",
+                   help="events.h5 compression: gzip (default; plain h5py reads it) or blosc (LZ4, faster, "
+                        "about 2x larger; readers need `import hdf5plugin`)")
+    p.add_argument("--emulator-threads", type=int, choices=(1, 2), default=1,
+                   help="2: draw each sequence's noise in a second thread (same events; for fewer sequences than cores)")
     p.add_argument("--overwrite", action="store_true", help="replace finished sequences, also ones made with other parameters")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -12,7 +12,7 @@ from pedsnn.convert import read_labels_csv
 from pedsnn.data.cache import load
 from pedsnn.data.dvspedx import discover
 from pedsnn.errors import PedsnnError
-from pedsnn.events.convert import ConvertParams, EventWriter, convert_sequence
+from pedsnn.events.convert import ConvertParams, convert_sequence
 from pedsnn.events.emulate import EmulatorParams
 from pedsnn.events.io import read_h5
 from pedsnn.events.render import to_source_frames
@@ -178,6 +178,7 @@ def test_api_summary_keep_rgb_and_seeded_reproducibility(tmp_path):
 
 def test_event_writer_appends_blocks_in_the_io_layout(tmp_path):
     from pedsnn.events.emulate import EVENT_DTYPE
+    from pedsnn.events.io import EventFileWriter
 
     rng = np.random.default_rng(0)
     blocks = []
@@ -186,7 +187,7 @@ def test_event_writer_appends_blocks_in_the_io_layout(tmp_path):
         e["t"] = np.sort(rng.uniform(k, k + 1, 7))
         e["x"], e["y"], e["p"] = rng.integers(0, 50, 7), rng.integers(0, 40, 7), rng.choice([-1, 1], 7)
         blocks.append(e)
-    w = EventWriter(tmp_path / "e.h5", attrs={"fps": 10.0}, block_events=10)  # forces appends
+    w = EventFileWriter(tmp_path / "e.h5", attrs={"fps": 10.0}, chunk_rows=10)  # several chunks
     for b in blocks:
         w.add(b)
     w.close(frame_idx=np.arange(6) * 7)

@@ -49,6 +49,9 @@ def test_rerun_skips_finished_and_other_parameters_need_overwrite(tmp_path, caps
 
     rc, stdout, _ = run_convert(capsys, src, out)
     assert rc == 0 and "2 of 2 sequences already converted" in stdout and mtimes(out) == before
+    # how the events are written is not what they are: another codec or thread count is still done
+    rc, stdout, _ = run_convert(capsys, src, out, "--events-codec", "blosc", "--emulator-threads", "2")
+    assert rc == 0 and "2 of 2 sequences already converted" in stdout and mtimes(out) == before
 
     rc, _, err = run_convert(capsys, src, out, "--pos-thres", "0.3")
     assert rc == 1 and "other parameters" in err and "emulator.pos_thres: 0.15 -> 0.3" in err and "--overwrite" in err
