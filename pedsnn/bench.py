@@ -31,7 +31,7 @@ def main(args):
 
             result.update(bench_emulator(quick=args.quick))
         elif what == "convert":
-            from .events.bench_convert import bench_convert
+            from .bench_convert import bench_convert
 
             result.update(bench_convert(quick=args.quick, n_frames=args.frames))
         elif what == "stream":

@@ -90,7 +90,7 @@ def test_noise_thread_gives_the_same_events(kw):
 
 @pytest.mark.slow
 def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
-    from pedsnn.events import bench_convert
+    from pedsnn import bench_convert
 
     if not bench_convert.VIDEO.is_file():
         pytest.skip("benchmark video not found")

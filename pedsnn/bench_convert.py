@@ -19,8 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import PedsnnError
-from .bench import VIDEO
+from .errors import PedsnnError
+from .events.bench import VIDEO
 
 JAAD_FRAMES = 82_032
 IN_SIZE, OUT_SIZE = (1920, 1080), (960, 540)
@@ -70,8 +70,8 @@ class SyncWriter:
             self._flush()
 
     def _flush(self, frame_idx=None):
-        from .emulate import empty_events
-        from .io import append_h5, write_h5
+        from .events.emulate import empty_events
+        from .events.io import append_h5, write_h5
 
         events = np.concatenate(self.buffer) if self.buffer else empty_events()
         self.buffer, self.n_buffered = [], 0
@@ -87,9 +87,9 @@ class SyncWriter:
 
 def baseline_sequence(clip, out_dir, seed=0):
     """The synchronous pipeline, timed per stage: {stage: seconds}, frames, events."""
-    from .emulate import EventEmulator, preprocess
-    from .render import to_source_frames
-    from .sources import open_source
+    from .events.emulate import EventEmulator, preprocess
+    from .events.render import to_source_frames
+    from .events.sources import open_source
 
     W, H = OUT_SIZE
     out_dir = Path(out_dir)
@@ -152,9 +152,9 @@ def _run_baseline(clips, out_root, workers):
 
 
 def _run_pedsnn(clips, out_root, workers, codec="gzip", emulator_threads=1):
-    from ..convert import run_jobs
-    from .convert import ConvertParams
-    from .sources import open_source
+    from .events.convert import run_jobs
+    from .events.convert import ConvertParams
+    from .events.sources import open_source
 
     jobs = []
     for k, clip in enumerate(clips):
@@ -172,7 +172,7 @@ def h5_codecs(events_path, n_events=2_000_000):
     """Write/read CPU seconds and size (fraction of the raw bytes) of HDF5 options on real events."""
     import h5py
 
-    from .io import _rows, read_h5
+    from .events.io import _rows, read_h5
 
     rows, t = _rows(read_h5(events_path)[:n_events], events_path)
     raw = rows.nbytes + t.nbytes
