@@ -1,19 +1,43 @@
-"""Shared by several test files: the real data in ../shared/data and a CLI runner."""
+"""Shared by several test files: the real data in ../shared/data, the C++ kernels and a CLI runner.
 
+Locally a test whose shared data or kernels are missing skips with the reason (`-rs` lists them);
+with PEDSNN_REQUIRE_ALL=1 (set by .ci/run) it fails instead, so CI cannot pass without them.
+PEDSNN_SHARED_DATA points SHARED elsewhere (e.g. at an empty folder, to check that failure).
+"""
+
+import os
 from pathlib import Path
 
 import pytest
 
 from pedsnn.cli import main as cli
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = Path(os.environ.get("PEDSNN_SHARED_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
+REQUIRE_ALL = os.environ.get("PEDSNN_REQUIRE_ALL") == "1"
 
 
-def need(path):
-    """`path` under SHARED, or skip the test with the reason when that data is absent."""
-    if not path.exists():
-        pytest.skip(f"shared test data not found: {path}")
+def missing(reason):
+    """Skip with `reason`, or fail with it under PEDSNN_REQUIRE_ALL=1."""
+    if REQUIRE_ALL:
+        pytest.fail(f"PEDSNN_REQUIRE_ALL=1: {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+def need(path, what="shared test data"):
+    """`path` under SHARED, or skip/fail (see `missing`) with the reason when that data is absent."""
+    if not Path(path).exists():
+        missing(f"{what} not found: {path} (the shared data folder ../shared/data or PEDSNN_SHARED_DATA)")
     return path
+
+
+def need_kernels():
+    """The compiled C++ kernels, or skip/fail with their full build error."""
+    from pedsnn.model import fused
+
+    ext = fused.extension()
+    if ext is None:
+        missing(f"C++ kernels did not build:\n{fused.build_error}")
+    return ext
 
 
 def run_convert(capsys, *argv):

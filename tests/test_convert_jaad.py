@@ -8,7 +8,7 @@ import tarfile
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED, run_convert
+from helpers import SHARED, need, run_convert
 
 from pedsnn.convert import JAAD_FPS
 from pedsnn.data import jaad
@@ -22,8 +22,7 @@ EXTRA = "video_0010"  # annotated, but its clip is "not downloaded": allowed
 
 @pytest.fixture(scope="session")
 def annotations(tmp_path_factory):
-    if not TARBALL.exists():
-        pytest.skip(f"real JAAD annotations not found at {TARBALL}")
+    need(TARBALL, "real JAAD annotations")
     d = tmp_path_factory.mktemp("jaad_xml")
     wanted = {f"annotations/{v}.xml" for v in (*VIDS, EXTRA)}
     with tarfile.open(TARBALL) as tar:

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED, run_convert
+from helpers import SHARED, need, run_convert
 
 from pedsnn.data.dvspedx import discover
 from pedsnn.events.io import read_h5
@@ -70,8 +70,7 @@ def test_output_folder_that_is_not_a_conversion_is_not_replaced(tmp_path, capsys
 
 
 def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, capsys):
-    if not VTEST.exists():
-        pytest.skip(f"shared test data not found: {VTEST}")
+    need(VTEST)
     src = tmp_path / "in"
     src.mkdir()
     tiny_video(src / "a_short.avi")

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import SHARED
+from helpers import SHARED, need
 from test_data_util import make_cfg, onset_labels, write_domain
 
 from pedsnn.config import Config
@@ -170,8 +170,8 @@ def test_paper_protocol_warns_about_leakage_in_prepare(tmp_path):
 JAAD_TAR = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 
 
-@pytest.mark.skipif(not JAAD_TAR.exists(), reason=f"real JAAD annotations not found at {JAAD_TAR}")
 def test_real_jaad_official_split_lists_assign_every_listed_video(tmp_path):
+    need(JAAD_TAR, "real JAAD annotations")
     import tarfile
 
     with tarfile.open(JAAD_TAR) as tar:

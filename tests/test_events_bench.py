@@ -3,10 +3,11 @@
 import pytest
 
 from pedsnn.events import bench
+from helpers import SHARED, need
 
 
-@pytest.mark.skipif(not bench.VIDEO.is_file(), reason=f"benchmark video not found at {bench.VIDEO}")
 def test_bench_reports_both_implementations_side_by_side_with_identical_events(monkeypatch):
+    monkeypatch.setattr(bench, "VIDEO", need(SHARED / "video" / "vtest.avi", "benchmark video"))
     monkeypatch.setattr(bench, "SIZES", ((96, 54), (64, 36)))
     out = bench.bench_emulator(quick=True)["emulator"]
     for key in ("width", "height", "frames", "threads", "reference_fps", "fast_fps", "ratio", "events_per_frame"):

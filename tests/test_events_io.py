@@ -1,15 +1,15 @@
 """Event files: v2e's HDF5 layout (written and read, v2e's own files too) and NPZ."""
 
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from helpers import SHARED, need
 
 from pedsnn.errors import PedsnnError
 from pedsnn.events import EVENT_DTYPE, read_h5, read_npz, write_h5, write_npz
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "data" / "v2e_reference"
+REF = SHARED / "v2e_reference"
 
 
 def sample_events(n=1000, seed=0):
@@ -127,8 +127,8 @@ def test_npz_round_trip(tmp_path):
     assert (tmp_path / "no_suffix").is_file() and np.array_equal(read_npz(tmp_path / "no_suffix"), ev)
 
 
-@pytest.mark.skipif(not REF.is_dir(), reason=f"v2e reference data not found at {REF}")
 def test_reads_the_v2e_reference_npz():
+    need(REF, "v2e reference data")
     ev = read_npz(REF / "det_events.npz")
     assert len(ev) == 96240 and ev.dtype == EVENT_DTYPE
     assert set(np.unique(ev["p"])) == {-1, 1}

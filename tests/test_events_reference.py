@@ -1,16 +1,16 @@
-"""The fast emulator gives exactly the events of the plain torch reference written the way v2e is."""
+"""The fast emulator gives exactly the events of the plain torch reference written the way v2e is:
+on generated frames (no shared data needed) and on real footage."""
 
 
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED
+from helpers import SHARED, need
 
 from pedsnn.events import EventEmulator, preprocess
 from pedsnn.events.reference import ReferenceEmulator
 
 VIDEO = SHARED / "video" / "vtest.avi"
-REF_INPUT = SHARED / "v2e_reference" / "input_640x360"
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -18,9 +18,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 @pytest.fixture(scope="module")
 def street():
-    if not VIDEO.is_file():
-        pytest.skip(f"real footage not found at {VIDEO}")
-    cap = cv2.VideoCapture(str(VIDEO))
+    cap = cv2.VideoCapture(str(need(VIDEO, "real footage")))
     frames = []
     for _ in range(40):
         ok, f = cap.read()
@@ -29,11 +27,25 @@ def street():
     return frames[::5]  # 8 frames, 0.5 s apart at 10 fps: plenty of motion
 
 
+def generated_street(n=12, width=320, height=180, seed=0):
+    """BGR frames: a textured vertical gradient with a bright and a dark box moving at different
+    speeds, and per-frame sensor noise; dark regions (< 20 DN, lin_log's linear part) included."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:height, :width]
+    ground = 5 + 200 * yy / height + 25 * np.sin(xx / 7.0) * np.cos(yy / 11.0)
+    frames = []
+    for i in range(n):
+        f = ground.copy()
+        f[40:100, 20 + 9 * i:60 + 9 * i] = 240
+        f[100:160, 280 - 6 * i:300 - 6 * i] = 12
+        f += rng.normal(0, 2, f.shape)
+        frames.append(cv2.cvtColor(np.clip(f, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    return frames
+
+
 @pytest.fixture(scope="module")
 def synthetic():
-    if not REF_INPUT.is_dir():
-        pytest.skip(f"v2e reference input not found at {REF_INPUT}")
-    return [cv2.imread(str(f)) for f in sorted(REF_INPUT.glob("*.png"))[:12]]
+    return generated_street()
 
 
 def assert_same_events(frames, width, height, fps, **kw):
@@ -65,17 +77,17 @@ def test_fast_emulator_equals_reference_on_real_footage(street):
     assert_same_events(frames, 192, 108, 2.0, seed=4)
 
 
-def test_fast_emulator_equals_reference_on_non_integer_frames(street):
+def test_fast_emulator_equals_reference_on_non_integer_frames(synthetic):
     """Frames that are not whole numbers take the general (non look-up-table) path."""
     rng = np.random.default_rng(0)
     frames = [np.clip(preprocess(f, 96, 54) + rng.uniform(-0.5, 0.5, (54, 96)).astype(np.float32), 0, 255)
-              for f in street]
+              for f in synthetic]
     assert_same_events(frames, 96, 54, 2.0, seed=4, shot_noise_rate_hz=1.0)
 
 
-def test_fast_emulator_equals_reference_with_threshold_arrays(street):
+def test_fast_emulator_equals_reference_with_threshold_arrays(synthetic):
     rng = np.random.default_rng(1)
     pos = rng.uniform(0.05, 0.3, (54, 96)).astype(np.float32)
     neg = rng.uniform(0.05, 0.3, (54, 96)).astype(np.float32)
-    frames = [preprocess(f, 96, 54) for f in street]
+    frames = [preprocess(f, 96, 54) for f in synthetic]
     assert_same_events(frames, 96, 54, 2.0, pos_thres=pos, neg_thres=neg, seed=2)

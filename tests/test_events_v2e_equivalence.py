@@ -1,17 +1,19 @@
 """The emulator against the original v2e's outputs in ../shared/data/v2e_reference (see its README)."""
 
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from helpers import SHARED, need
 
 from pedsnn.events import EventEmulator, interval_index, preprocess, to_source_frames
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "data" / "v2e_reference"
+REF = SHARED / "v2e_reference"
 W, H, FPS = 320, 180, 30
 
-pytestmark = pytest.mark.skipif(not REF.is_dir(), reason=f"v2e reference data not found at {REF}")
+@pytest.fixture(autouse=True)
+def reference_data():
+    need(REF, "v2e reference data")
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import tarfile
 
 import numpy as np
 import pytest
-from helpers import SHARED
+from helpers import SHARED, need
 
 from pedsnn.data import jaad
 from pedsnn.errors import PedsnnError
@@ -15,8 +15,7 @@ TARBALL = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 
 @pytest.fixture(scope="session")
 def jaad_root(tmp_path_factory):
-    if not TARBALL.exists():
-        pytest.skip(f"real JAAD annotations not found at {TARBALL}")
+    need(TARBALL, "real JAAD annotations")
     root = tmp_path_factory.mktemp("jaad")
     with tarfile.open(TARBALL) as tar:
         tar.extractall(root, filter="data")

@@ -4,6 +4,7 @@ outputs, parameter gradients and BN running statistics, in train and in eval mod
 import copy
 
 import pytest
+from helpers import need_kernels
 import torch
 
 from pedsnn.model import convsnn, fused
@@ -17,8 +18,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 @pytest.fixture(autouse=True, params=["cpp", "torch"])
 def backend(request, monkeypatch):
     """Every test runs with the C++ kernels (when they compile here) and with the pure-PyTorch path."""
-    if request.param == "cpp" and fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja); the torch backend is tested")
+    if request.param == "cpp":
+        need_kernels()
     monkeypatch.setattr(fused, "ENABLED", request.param == "cpp")
     return request.param
 

@@ -4,6 +4,7 @@ cannot be built, and where they apply."""
 import warnings
 
 import pytest
+from helpers import need_kernels
 import torch
 import torch.nn.functional as F
 
@@ -18,6 +19,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 def test_build_failure_warns_once_and_training_uses_the_torch_path(monkeypatch, tmp_path):
     monkeypatch.setattr(fused, "_ext", None)
     monkeypatch.setattr(fused, "_failed", False)
+    monkeypatch.setattr(fused, "build_error", None)
     monkeypatch.setattr(fused, "SOURCES", [tmp_path / "missing.cpp"])  # as if no compiler could build it
     torch.manual_seed(0)
     m = ConvSNN().train()
@@ -27,24 +29,18 @@ def test_build_failure_warns_once_and_training_uses_the_torch_path(monkeypatch, 
         for _ in range(2):
             m(x).sum().backward()
     assert len([w for w in caught if "C++ kernels unavailable" in str(w.message)]) == 1
+    assert "missing.cpp" in fused.build_error  # the full error, for need_kernels' message in CI
     assert not fused.usable(x)
     assert all(p.grad is not None for p in m.parameters())
 
 
 def test_kernels_apply_only_to_cpu_float_without_autocast():
-    if fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja)")
+    need_kernels()
     x = torch.rand(1, 1, 1, 64, 64)
     assert fused.usable(x) and fused.usable(x.double())
     assert not fused.usable(x.half())
     with torch.autocast("cpu", dtype=torch.bfloat16):  # the bf16 opt-in stays on the torch path
         assert not fused.usable(x)
-
-
-def need_kernels():
-    if fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja)")
-    return fused.extension()
 
 
 def spikes(shape, rate, seed, channels_last=True):

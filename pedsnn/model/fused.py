@@ -34,11 +34,12 @@ ISA_FLAGS = {"AVX512": ["-mavx512f", "-mavx512bw", "-mavx512vl", "-mavx512dq", "
              "AVX2": ["-mavx2", "-mfma"]}
 _ext = None
 _failed = False
+build_error = None  # the full text of the build failure, when there was one (tests print it)
 
 
 def extension():
     """The compiled module, or None (compiled on the first call; failures warn once)."""
-    global _ext, _failed
+    global _ext, _failed, build_error
     if _ext is not None or _failed:
         return _ext
     try:
@@ -64,6 +65,7 @@ def extension():
         _ext = torch.ops.pedsnn_fused
     except Exception as e:  # no compiler, no ninja, missing source: the torch path does the same maths
         _failed = True
+        build_error = f"{type(e).__name__}: {e}"
         warnings.warn(f"pedsnn: C++ kernels unavailable ({type(e).__name__}: {str(e).strip()[:200]}); "
                       "using the pure-PyTorch fast path", RuntimeWarning, stacklevel=2)
     return _ext
