@@ -86,6 +86,7 @@ def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, 
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, f"not killed: exit {proc.returncode}"  # it was running, not done
     assert first.startswith("a_short:"), first + proc.stderr.read()
     assert (out / "a_short" / "manifest.json").exists()
     assert not (out / "b_long" / "manifest.json").exists(), "the run finished before it was killed"

@@ -172,5 +172,8 @@ def test_sigkill_of_the_cli_then_resume_matches_the_uninterrupted_run(data, stra
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    # killed mid-run: by the signal (not a finished exit), after the first checkpoint, before the last epoch
+    assert proc.returncode == -signal.SIGKILL, f"not killed: exit {proc.returncode}"
+    assert _load(run / "last.pt")["epoch"] < 3 and not (run / "metrics.json").exists()
     assert cli(["train", "--out", str(run), "--resume", "--no-progress"]) == 0
     assert_same_state(_load(straight / "last.pt")["model"], _load(run / "last.pt")["model"])
