@@ -14,14 +14,15 @@ from test_data_util import make_cfg, write_domain
 
 
 def test_oversample_factor_rounds_the_carla_to_jaad_ratio():
-    assert oversample_factor(28_254, 4_576) == 6  # 6.17: round, not ceil
+    assert oversample_factor(28_254, 4_576) == 6  # 28,254 / 4,576 = 6.17: round, not ceil
     assert oversample_factor(100, 200) == 1
     assert oversample_factor(100, 0) == 1
     assert oversample_factor(0, 50) == 1
 
 
 def test_class_weights_are_inverse_frequency_as_in_the_paper():
-    y = np.r_[np.zeros(31_127, int), np.ones(24_583, int)]
+    y = np.r_[np.zeros(31_127, int), np.ones(24_583, int)]  # the paper's 55,710 training clips
+    # w_c = N / (2 N_c): 55,710 / (2 * 31,127) = 0.89489, 55,710 / (2 * 24,583) = 1.13310
     assert np.round(class_weights(y), 4).tolist() == [0.8949, 1.1331]
     with pytest.raises(PedsnnError, match="no clip of class 1"):
         class_weights(np.zeros(5, int))

@@ -42,6 +42,34 @@ def test_all_346_videos_269_with_a_crossing_frame_and_77_without(videos):
     assert all(v.labels.dtype == np.uint8 and v.labels.shape == (v.n_frames,) for v in videos.values())
 
 
+@pytest.mark.slow  # parses the 133 MB of XML a second time
+def test_golden_counts_recounted_from_the_xml_directly(jaad_root, videos):
+    """The numbers above from xml.etree alone: videos = annotation files, frames = <meta><task><size>,
+    crossing frames = frames with a behavioural pedestrian (id ending in b) at cross=crossing, and the
+    19,894 clips = sum over videos of floor((F - 9) / 4) + 1 (T = 9, stride 4)."""
+    import xml.etree.ElementTree as ET
+
+    n_videos = n_frames = n_crossing_frames = n_crossing_videos = n_clips = 0
+    for xml in sorted((jaad_root / "annotations").glob("video_*.xml")):
+        root = ET.parse(xml).getroot()
+        size = int(root.find("meta/task/size").text)
+        crossing = set()
+        for track in root.iter("track"):
+            if track.get("label") != "pedestrian":
+                continue
+            for box in track.iter("box"):
+                a = {x.get("name"): x.text for x in box.iter("attribute")}
+                if a.get("id", "").endswith("b") and a.get("cross") == "crossing":
+                    crossing.add(int(box.get("frame")))
+        n_videos += 1
+        n_frames += size
+        n_crossing_frames += len(crossing)
+        n_crossing_videos += bool(crossing)
+        n_clips += (size - 9) // 4 + 1 if size >= 9 else 0
+    assert (n_videos, n_crossing_videos, n_frames, n_crossing_frames) == (346, 269, 82032, 44682)
+    assert n_clips == 19894 == sum((v.n_frames - 9) // 4 + 1 for v in videos.values())
+
+
 def test_video_metadata_comes_from_the_annotation_meta(jaad_root):
     v = jaad.read_video_annotation(jaad_root / "annotations" / "video_0001.xml")
     assert (v.vid, v.n_frames, v.width, v.height, v.weather, v.time_of_day) == (
