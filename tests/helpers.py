@@ -36,7 +36,7 @@ def need_kernels():
 
     ext = fused.extension()
     if ext is None:
-        missing(f"C++ kernels did not build:\n{fused.build_error}")
+        missing(f"C++ kernels did not build:\n{fused._error}")
     return ext
 
 
