@@ -119,6 +119,24 @@ def test_resuming_a_finished_run_only_re_evaluates(data, straight, tmp_path):
     assert_same_state(before, _load(run / "last.pt")["model"])
 
 
+def test_resume_with_a_larger_epochs_continues_a_run_that_reached_its_max(data, straight, tmp_path):
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(straight, run)
+    assert _load(run / "last.pt")["early_stop"]["stopped"] == "reached max epochs (3)"
+    train_mod.train(tiny_config(data, epochs=5), run, resume=True, progress=False, log=lambda *a: None)
+    before, after = _load(straight / "last.pt"), _load(run / "last.pt")
+    assert after["epoch"] == 5 and after["early_stop"]["stopped"] == "reached max epochs (5)"
+    assert _strip_seconds(after["history"][:3]) == _strip_seconds(before["history"])
+    assert [h["epoch"] for h in runs.read_history(run / "history.csv")] == [1, 2, 3, 4, 5]
+    # the optimizer went on from its saved state: AdamW's step count is that of 5 epochs of 3 batches
+    # (max_train_clips 24 / batch_size 8), not 2 epochs' worth from a fresh optimizer
+    steps = {float(v["step"]) for v in after["optimizer"]["state"].values()}
+    assert steps == {5 * 3.0} and {float(v["step"]) for v in before["optimizer"]["state"].values()} == {3 * 3.0}
+    assert any(not torch.equal(before["model"][k], after["model"][k]) for k in before["model"])
+
+
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "not_a_dict"])
 def test_damaged_checkpoint_on_resume_is_a_clear_error(data, straight, tmp_path, damage, capsys):
     import shutil
