@@ -5,10 +5,11 @@ import copy
 import sys
 
 import pytest
+from helpers import need_kernels
 import torch
 
 from pedsnn.model import backend as backends
-from pedsnn.model import convsnn, fused
+from pedsnn.model import convsnn
 from pedsnn.model.bench import float64_differences
 from pedsnn.model.convsnn import ConvSNN
 from pedsnn.model.lif import LIFParams
@@ -21,8 +22,8 @@ BACKEND = "auto"  # set by the fixture: the backend of the models under test
 @pytest.fixture(autouse=True, params=["cpp", "torch"])
 def backend(request, monkeypatch):
     """Every test runs with the C++ kernels (when they compile here) and with the pure-PyTorch path."""
-    if request.param == "cpp" and fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja); the torch backend is tested")
+    if request.param == "cpp":
+        need_kernels()
     monkeypatch.setattr(sys.modules[__name__], "BACKEND", request.param)
     return request.param
 
