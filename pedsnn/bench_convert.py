@@ -152,7 +152,7 @@ def _run_baseline(clips, out_root, workers):
 
 
 def _run_pedsnn(clips, out_root, workers, codec="gzip", emulator_threads=1):
-    from .events.convert import run_jobs
+    from .convert import run_jobs
     from .events.convert import ConvertParams
     from .events.sources import open_source
 
