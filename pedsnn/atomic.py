@@ -1,9 +1,18 @@
-"""Atomic writes: write to a temporary name beside the target, rename on success."""
+"""Atomic writes: write to a temporary name beside the target, rename on success.
 
+Before the rename the temporary's data is flushed to disk (fsync of the file, or of every file of
+a temporary folder, then of the parent folder), so a crash or power loss never leaves a complete
+name with incomplete contents. `write_bytes` also checks the size on disk: a full disk that
+accepted a short write is an error, not a truncated file.
+"""
+
+import errno
 import os
 import shutil
 from contextlib import contextmanager
 from pathlib import Path
+
+from .errors import PedsnnError
 
 
 @contextmanager
@@ -18,9 +27,11 @@ def atomic_path(path):
     _remove(tmp)
     try:
         yield tmp
+        sync(tmp)
         if tmp.is_dir() and path.exists():
             _remove(path)  # os.replace cannot replace a non-empty directory
         os.replace(tmp, path)
+        _fsync(path.parent)
     finally:
         _remove(tmp)
 
@@ -30,3 +41,39 @@ def _remove(p):
         shutil.rmtree(p, ignore_errors=True)
     elif p.exists() or p.is_symlink():
         p.unlink()
+
+
+def write_bytes(path, data: bytes):
+    """Write `data` to `path` (not atomic by itself: use it on a temporary) and check its size."""
+    path = Path(path)
+    with open(path, "wb") as f:
+        f.write(data)
+    size = path.stat().st_size
+    if size != len(data):
+        raise PedsnnError(f"{path}: wrote {size} of {len(data)} bytes (disk full?); free space and run again")
+
+
+def sync(p):
+    """fsync `p`, or every file under a folder `p` and the folders themselves."""
+    p = Path(p)
+    if p.is_dir() and not p.is_symlink():
+        for root, _dirs, files in os.walk(p):
+            for name in files:
+                _fsync(Path(root) / name)
+            _fsync(Path(root))
+    elif p.is_file():
+        _fsync(p)
+
+
+def _fsync(p):
+    try:
+        fd = os.open(p, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno not in (errno.EINVAL, errno.EBADF):  # folders on some filesystems cannot be synced
+            raise
+    finally:
+        os.close(fd)

@@ -22,6 +22,10 @@ def add_arguments(p):
 
 
 def main(args):
+    if set(args.what) & {"train", "stream"}:
+        from .runtime import check_device  # torch: only for the benchmarks that use it
+
+        check_device(args.device)  # one line, before any benchmark starts
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {}
     for what in args.what:

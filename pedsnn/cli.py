@@ -2,8 +2,9 @@
 
 Each subcommand lives in its own module, which defines `add_arguments(parser)` and
 `main(args) -> int | None`; only the chosen module is imported, so `pedsnn --help` is instant.
-Here, for every command: data warnings as one line each, and a PedsnnError as one `error:` line
-with exit code 1.
+Here, for every command: data warnings as one line each, and every expected failure (a
+PedsnnError, an OSError with its path) as one `pedsnn CMD: error: PATH: what; what to do` line with
+exit code 1 (2 for usage); a traceback only with `pedsnn --debug CMD`.
 """
 
 import argparse
@@ -12,6 +13,7 @@ import sys
 import warnings
 
 from .errors import DataWarning, PedsnnError
+from .failures import error_line
 
 COMMANDS = {
     "convert": ("pedsnn.convert", "RGB video / frame folder / JAAD root -> DVS events and DVS-PedX frames"),
@@ -30,6 +32,7 @@ def build_parser(command=None):
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"pedsnn {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
@@ -66,8 +69,10 @@ def main(argv=None):
     one_line_warnings()
     try:
         rc = importlib.import_module(COMMANDS[args.command][0]).main(args)
-    except PedsnnError as e:
-        print(f"pedsnn {args.command}: error: {e}", file=sys.stderr)
+    except (PedsnnError, OSError) as e:
+        if args.debug:
+            raise
+        print(f"pedsnn {args.command}: error: {error_line(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"pedsnn {args.command}: interrupted", file=sys.stderr)

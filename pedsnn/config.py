@@ -7,6 +7,7 @@ live here too.
 """
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,9 +120,40 @@ def validate(cfg: Config) -> Config:
             raise PedsnnError(f"config key '{k}': must be >= 1, got {getattr(cfg, k)}")
     if not 0 < cfg.crop <= cfg.frame_size:
         raise PedsnnError(f"config key 'crop': must be in 1..frame_size, got {cfg.crop}")
-    if cfg.lr <= 0 or cfg.tau <= 0:
-        raise PedsnnError("config keys 'lr' and 'tau' must be positive")
+    for k, ok, allowed in RANGES:
+        v = getattr(cfg, k)
+        if v is not None and not ok(v):
+            raise PedsnnError(f"config key '{k}': must be {allowed}, got {v!r}")
     return cfg
+
+
+def _finite(v):
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+# (key, test, the allowed range as the error states it); checked before any data is touched
+RANGES = (
+    ("lr", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("tau", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("v_th", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("v_leak", _finite, "a finite number"),
+    ("surrogate_scale", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("weight_decay", lambda v: _finite(v) and v >= 0, "a finite number >= 0"),
+    ("betas", lambda v: len(v) == 2 and all(_finite(b) and 0 <= b < 1 for b in v), "two numbers in [0, 1)"),
+    ("eps", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("grad_clip", lambda v: _finite(v) and v > 0, "a finite number > 0"),
+    ("plateau_factor", lambda v: _finite(v) and 0 < v < 1, "in (0, 1)"),
+    ("plateau_patience", lambda v: v >= 0, ">= 0"),
+    ("early_stop_patience", lambda v: v >= 1, ">= 1"),
+    ("early_stop_delta", lambda v: _finite(v) and v >= 0, "a finite number >= 0"),
+    ("flip_p", lambda v: _finite(v) and 0 <= v <= 1, "in [0, 1]"),
+    ("brightness", lambda v: len(v) == 2 and all(_finite(b) and b > 0 for b in v) and v[0] <= v[1],
+     "[lo, hi] with 0 < lo <= hi"),
+    ("workers", lambda v: v >= 0, ">= 0"),
+    ("threads", lambda v: v >= 0, ">= 0 (0: torch's default)"),
+    ("bootstrap", lambda v: v >= 1, ">= 1"),
+    ("max_train_clips", lambda v: v >= 1, ">= 1 (or null for all)"),
+)
 
 
 def from_dict(d: dict, base: Config | None = None, source: str = "config") -> Config:

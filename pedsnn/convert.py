@@ -22,6 +22,7 @@ import os
 import shutil
 import sys
 import time
+import warnings
 import zlib
 from pathlib import Path
 
@@ -29,10 +30,13 @@ import numpy as np
 from tqdm import tqdm
 
 from .data import jaad
-from .errors import PedsnnError
-from .events.convert import ConvertParams, convert_sequence, parse_size, read_manifest
+from .errors import DataWarning, PedsnnError
+from .events.convert import (ConvertParams, convert_sequence, damaged_files, parse_size, read_manifest,
+                             written_by_pedsnn)
 from .events.emulate import MODELS, EmulatorParams
 from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
+from .locks import folder_lock, is_stale
+from .paths import check_apart
 
 JAAD_FPS = 30000 / 1001  # 29.97: what the JAAD clips declare; used for `images/` without --fps
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -173,8 +177,11 @@ def plan_jobs(args):
 
 
 def remove_stale_temps(out_dir):
-    """Temporary folders a killed run left beside `out_dir` (`.NAME.tmp-PID`, see atomic_path)."""
+    """Temporary folders a killed run left beside `out_dir` (`.NAME.tmp-PID`, see atomic_path);
+    one whose process still runs belongs to a concurrent conversion and stays."""
     for p in out_dir.parent.glob(f".{out_dir.name}.tmp-*"):
+        if not is_stale(p):
+            continue
         if p.is_dir():
             shutil.rmtree(p, ignore_errors=True)
         else:
@@ -199,14 +206,23 @@ def job_state(job, overwrite):
     manifest = read_manifest(out_dir) if not overwrite else None
     if manifest is not None:
         if manifest.get("params") == job["record"]:
-            return "done"
+            bad = damaged_files(out_dir, manifest)
+            if not bad:
+                return "done"
+            warnings.warn(DataWarning(f"{out_dir}: finished conversion damaged ({'; '.join(bad[:3])}); converting it again"))
+            return "todo"
         diff = _differences(manifest.get("params", {}), job["record"])
         raise PedsnnError(
             f"{out_dir}: holds a finished conversion with other parameters ({'; '.join(diff[:4])}); "
             "use --overwrite to replace it"
         )
-    if not overwrite and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise PedsnnError(f"{out_dir}: exists and is not a finished pedsnn conversion; use --overwrite to replace it")
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        if not overwrite:
+            raise PedsnnError(f"{out_dir}: exists and is not a finished pedsnn conversion; use --overwrite to replace it")
+        if not out_dir.is_dir() or not written_by_pedsnn(out_dir):
+            # --overwrite replaces only what a pedsnn conversion wrote: never someone's own files
+            raise PedsnnError(f"{out_dir}: not written by pedsnn convert (no pedsnn manifest.json), so --overwrite "
+                              "leaves it alone; move it away or choose another output folder")
     return "todo"
 
 
@@ -311,6 +327,12 @@ def main(args):
         raise PedsnnError(f"--workers: must be >= 1, got {args.workers}")
     if args.fps is not None:
         check_fps(args.fps, "--fps")
+    check_apart([args.input, args.labels], args.output)
+    with folder_lock(args.output, "output folder"):
+        return _convert(args)
+
+
+def _convert(args):
     jobs, notes = plan_jobs(args)
     for note in notes:
         tqdm.write(note)

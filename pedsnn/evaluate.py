@@ -37,6 +37,7 @@ from .config import DOMAINS, TEST_SPLITS
 from .data import manifest as manifest_mod
 from .data.datasets import make_loader, prepare
 from .errors import DataWarning, PedsnnError
+from .locks import folder_lock
 from .runs import EVAL_KEYS, load_checkpoint, model_from_checkpoint, saved_config, write_json
 from .runtime import set_threads
 
@@ -280,6 +281,7 @@ def add_arguments(p):
 
 
 def main(args):
-    doc = evaluate(args.checkpoint, args.out, config_mod.overrides_from_args(args), force=args.force)
+    with folder_lock(args.out or default_out_dir(args.checkpoint), "--out folder"):
+        doc = evaluate(args.checkpoint, args.out, config_mod.overrides_from_args(args), force=args.force)
     print(format_table(doc))
     print(f"wrote {Path(args.out or default_out_dir(args.checkpoint)) / 'metrics.json'}")

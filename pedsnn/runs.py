@@ -15,6 +15,8 @@ Checkpoints are plain dicts saved with torch.save and loaded with `weights_only=
 """
 
 import csv
+import hashlib
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +25,7 @@ import numpy as np
 import torch
 
 from . import config as config_mod
-from .atomic import atomic_path
+from .atomic import atomic_path, write_bytes
 from .errors import PedsnnError
 from .model.convsnn import ConvSNN
 from .runtime import check_device
@@ -62,8 +64,48 @@ class RunDir:
 # ---------------------------------------------------------------- checkpoints
 
 def save_checkpoint(state, path):
+    """torch.save of `state` plus `sha256`, the digest of its contents (state_digest), written
+    atomically with a size check."""
+    buf = io.BytesIO()
+    torch.save({**state, DIGEST_KEY: state_digest(state)}, buf)
     with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+        write_bytes(tmp, buf.getbuffer())
+
+
+DIGEST_KEY = "sha256"
+ZIP_MAGIC = b"PK\x03\x04"  # torch.save's format is a zip archive
+
+
+def state_digest(obj) -> str:
+    """sha256 over a checkpoint's contents (tensors' dtype, shape and bytes; other values' repr),
+    in a fixed order: a flipped byte in the saved weights or optimizer state changes it."""
+    h = hashlib.sha256()
+
+    def walk(o):
+        if isinstance(o, torch.Tensor):
+            t = o.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(o, np.ndarray):
+            h.update(f"A{o.dtype}{o.shape}".encode())
+            h.update(np.ascontiguousarray(o).tobytes())
+        elif isinstance(o, dict):
+            h.update(b"{")
+            for k in sorted(o, key=repr):
+                if k != DIGEST_KEY:
+                    h.update(repr(k).encode())
+                    walk(o[k])
+            h.update(b"}")
+        elif isinstance(o, (list, tuple)):
+            h.update(b"[")
+            for v in o:
+                walk(v)
+            h.update(b"]")
+        else:
+            h.update(repr(o).encode())
+
+    walk(obj)
+    return h.hexdigest()
 
 
 def load_checkpoint(path, keys=MODEL_KEYS):
@@ -71,16 +113,26 @@ def load_checkpoint(path, keys=MODEL_KEYS):
     path = Path(path)
     if not path.is_file():
         raise PedsnnError(f"{path}: checkpoint not found")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != ZIP_MAGIC:
+        raise PedsnnError(f"{path}: not a pedsnn checkpoint (not a torch.save file); give the best.pt or last.pt "
+                          "of a training run")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated zip, garbage bytes, foreign pickle: all mean "damaged"
+    except Exception as e:  # truncated zip, flipped bytes, foreign pickle: all mean "damaged"
         raise PedsnnError(f"{path}: damaged checkpoint, cannot be read ({type(e).__name__}: "
                           f"{str(e).splitlines()[0] if str(e) else 'no detail'}); delete it to start over") from None
-    if not isinstance(state, dict):
-        raise PedsnnError(f"{path}: damaged checkpoint (not a checkpoint dict)")
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise PedsnnError(f"{path}: not a pedsnn checkpoint (a torch file without model and config); give the "
+                          "best.pt or last.pt of a training run")
     missing = [k for k in keys if k not in state]
     if missing:
         raise PedsnnError(f"{path}: damaged checkpoint (missing {', '.join(missing)})")
+    # checkpoints from before digests were recorded have none
+    if DIGEST_KEY in state and state_digest(state) != state[DIGEST_KEY]:
+        raise PedsnnError(f"{path}: corrupted checkpoint (its contents do not match the sha256 saved with them); "
+                          "delete it (train --resume then redoes the epoch) or restore a copy")
     return state
 
 

@@ -35,6 +35,7 @@ from .evaluate import evaluate_model, format_table, metrics_document, predict
 from .model.convsnn import ConvSNN
 from .runs import (TRAINING_KEYS, RunDir, load_checkpoint, model_from_checkpoint, save_checkpoint, stop_reason,
                    write_history, write_json)
+from .locks import folder_lock
 from .runtime import check_device, set_threads
 
 # keys that may differ when resuming: they do not change what is computed
@@ -83,6 +84,21 @@ def class_weighted_loss(weight, norm="weights"):
     return lambda logits, y: summed(logits, y) / len(y)
 
 
+# a class-weighted cross-entropy this large means the run has blown up (chance level is ln 2 = 0.69)
+DIVERGED_LOSS = 1e3
+
+
+class Diverged(PedsnnError):
+    """Training produced a non-finite or exploding loss or gradient norm."""
+
+
+def check_finite(loss, grad_norm, cfg, epoch, step):
+    if math.isfinite(loss) and loss <= DIVERGED_LOSS and math.isfinite(grad_norm):
+        return
+    raise Diverged(f"epoch {epoch} step {step}: training diverged (loss {loss:.4g}, gradient norm {grad_norm:.4g}); "
+                   f"lower --lr (now {cfg.lr:g})")
+
+
 def train_one_epoch(model, loader, optimizer, loss_fn, cfg, epoch, progress=True):
     """One pass over `loader`; returns the mean training loss (class-weighted if configured)."""
     device = torch.device(cfg.device)
@@ -94,7 +110,8 @@ def train_one_epoch(model, loader, optimizer, loss_fn, cfg, epoch, progress=True
         loss = loss_fn(model(x), y)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        check_finite(loss.item(), norm.item(), cfg, epoch, n // max(len(y), 1) + 1)  # before the step spoils the weights
         optimizer.step()
         total += loss.item() * len(y)
         n += len(y)
@@ -175,8 +192,14 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
         t0 = time.time()
         prep.train.set_epoch(epoch)  # order, subsample and augmentation of this epoch: from (seed, epoch)
         lr = optimizer.param_groups[0]["lr"]  # the rate this epoch trained with
-        loss = train_one_epoch(model, train_loader, optimizer, loss_fn, cfg, epoch, progress)
+        try:
+            loss = train_one_epoch(model, train_loader, optimizer, loss_fn, cfg, epoch, progress)
+        except Diverged as e:
+            kept = f"last good checkpoint {run.last} (epoch {epoch - 1})" if run.last.exists() else "no checkpoint kept"
+            raise Diverged(f"{run.root}: {e}; {kept}") from None
         val = validate(model, val_loader, cfg, progress)
+        if not math.isfinite(val["val_loss"]):  # never a best.pt from a non-finite epoch
+            raise Diverged(f"epoch {epoch}: validation loss {val['val_loss']}; lower --lr (now {cfg.lr:g})")
         scheduler.step(val["val_accuracy"])
         improved = val["val_accuracy"] > early["best_accuracy"] + cfg.early_stop_delta
         if improved:
@@ -247,6 +270,11 @@ def add_arguments(p):
 
 def main(args):
     run = RunDir(args.out)
+    with folder_lock(run.root, "--out run folder"):
+        return _main(args, run)
+
+
+def _main(args, run):
     path = args.config
     if path is None and args.resume and run.config.is_file():
         path = run.config

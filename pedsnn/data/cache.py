@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import re
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -104,8 +105,8 @@ def _read_cached(path: Path, key: str):
                 return None
             frames, labels = z["frames"], z["labels"]
             return frames, (labels if z["labelled"] else None)
-    except (OSError, KeyError, ValueError, EOFError):
-        return None  # missing or unusable entry: rebuild it
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None  # missing or unusable entry (truncated, garbage bytes): rebuild it
 
 
 def load(src: SequenceSource, cache_dir, frame_size: int = 64, pool=None) -> Sequence:

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from .. import __version__
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_bytes
 from ..errors import PedsnnError
 from . import emulate
 from .emulate import EmulatorParams, EventEmulator, empty_events, preprocess
@@ -236,8 +236,7 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                             raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
                         name = f"{i}-{y}.png"
                         n_crossing += y
-                    if not cv2.imwrite(str(tmp / name), step.dvs):
-                        raise PedsnnError(f"{out_dir}: cannot write {name}")
+                    write_png(tmp / name, step.dvs)
                     frame_numbers.append(i)
                     n_written += 1
             if progress is not None:
@@ -276,8 +275,57 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
             "frames_per_second": round(n_read / seconds, 2) if seconds > 0 else None,
             "threads": {"cv2": cv2.getNumThreads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")},
         }
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+        manifest["files"] = file_digests(tmp)
+        write_bytes(tmp / MANIFEST, json.dumps(manifest, indent=2).encode())
     return manifest
+
+
+def write_png(path, image):
+    """Encode in memory and write with a size check: cv2.imwrite reports success on a full disk
+    and leaves a 0-byte file."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise PedsnnError(f"{path}: cannot encode the frame as PNG")
+    write_bytes(path, buf.tobytes())
+
+
+def _sha256(path, block=1 << 20):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_digests(seq_dir) -> dict:
+    """{relative path: {"size", "sha256"}} of every file of a sequence folder but the manifest."""
+    seq_dir = Path(seq_dir)
+    return {str(p.relative_to(seq_dir)): {"size": p.stat().st_size, "sha256": _sha256(p)}
+            for p in sorted(seq_dir.rglob("*")) if p.is_file() and p.name != MANIFEST}
+
+
+def damaged_files(seq_dir, manifest) -> list:
+    """Files of a finished sequence that are missing, or differ in size or checksum from the
+    manifest's record ("name: why"); [] for a manifest from before checksums were recorded."""
+    seq_dir, bad = Path(seq_dir), []
+    for name, rec in (manifest.get("files") or {}).items():
+        p = seq_dir / name
+        if not p.is_file():
+            bad.append(f"{name}: missing")
+        elif p.stat().st_size != rec.get("size"):
+            bad.append(f"{name}: {p.stat().st_size} bytes, {rec.get('size')} recorded")
+        elif _sha256(p) != rec.get("sha256"):
+            bad.append(f"{name}: checksum differs")
+    return bad
+
+
+def written_by_pedsnn(seq_dir) -> bool:
+    """True when `seq_dir/manifest.json` says a pedsnn conversion wrote the folder."""
+    try:
+        m = json.loads((Path(seq_dir) / MANIFEST).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(m, dict) and str(m.get("format", "")).startswith("pedsnn-convert/")
 
 
 def read_manifest(seq_dir):

@@ -15,8 +15,8 @@ inputs are spikes: they add the weights of the inputs that spiked, so they cost 
 the spikes (convsnn.EVENT_DRIVEN_MAX_RATE picks them or the dense ones).
 
 The kernels are compiled on first use with torch.utils.cpp_extension (needs a C++ compiler and
-ninja; ~15 s; the build is cached in torch's extensions dir, ~/.cache/torch_extensions, and reused
-until the source changes). If that fails, `extension()` returns None and `build_error()` says why;
+ninja; ~15 s; the build is cached in a folder keyed by the source's hash, under a lock that a killed
+build does not leave held: kernel_cache.py). If that fails, `extension()` returns None and `build_error()` says why;
 `backend.py` decides what a model then uses.
 """
 
@@ -24,6 +24,8 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+
+from . import kernel_cache
 
 SOURCES = [Path(__file__).with_name("csrc") / name for name in ("train.cpp", "infer.cpp")]
 ISA_FLAGS = {"AVX512": ["-mavx512f", "-mavx512bw", "-mavx512vl", "-mavx512dq", "-mavx2", "-mfma"],
@@ -50,9 +52,10 @@ def extension():
         # must get the same bits. TORCH_LIBRARY, no pybind11: seconds to compile.
         for omp in (["-fopenmp"], []):
             try:
-                load(name=name if omp else f"{name}_serial", sources=[str(p) for p in SOURCES],
-                     extra_cflags=["-O3", "-ffp-contract=off", *omp, *isa], extra_ldflags=omp,
-                     is_python_module=False, verbose=False)
+                flags, lib = ["-O3", "-ffp-contract=off", *omp, *isa], name if omp else f"{name}_serial"
+                with kernel_cache.build_lock(kernel_cache.build_dir(SOURCES, flags), lib) as folder:
+                    load(name=lib, sources=[str(p) for p in SOURCES], extra_cflags=flags, extra_ldflags=omp,
+                         is_python_module=False, verbose=False, build_directory=str(folder))
                 break
             except Exception:
                 if not omp:

@@ -1,0 +1,51 @@
+"""Where and how the C++ kernels are built: a cache folder per kernel source, under a lock.
+
+`build_dir(sources, flags)`: `$PEDSNN_KERNEL_CACHE` (default ~/.cache/pedsnn/kernels) /
+`<sha>`, the hash of the sources, the compiler flags and the torch version, so two checkouts with
+the same sources share one build and a changed source never loads an old one.
+
+`build_lock(folder)`: our fcntl lock (pedsnn.locks) around torch's build. torch's own lock is a
+plain file that a killed build leaves behind, after which every later build waits forever; while
+we hold ours no other pedsnn build can be running, so such a file is stale and is removed. A live
+build elsewhere is waited for up to `$PEDSNN_KERNEL_TIMEOUT` seconds (default 300), then a
+PedsnnError (the torch path is used instead).
+"""
+
+import hashlib
+import os
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+
+from ..locks import folder_lock
+
+TORCH_LOCK = "lock"  # torch.utils.cpp_extension's FileBaton in the build folder
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("PEDSNN_KERNEL_CACHE") or Path.home() / ".cache" / "pedsnn" / "kernels")
+
+
+def build_dir(sources, flags) -> Path:
+    h = hashlib.sha256()
+    for p in sources:
+        h.update(Path(p).read_bytes())
+    h.update(repr((list(flags), torch.__version__)).encode())
+    return cache_root() / h.hexdigest()[:16]
+
+
+def timeout() -> float:
+    return float(os.environ.get("PEDSNN_KERNEL_TIMEOUT", 300))
+
+
+@contextmanager
+def build_lock(folder, name):
+    """Hold the build lock of `folder`; print one line when `name` still has to be compiled."""
+    folder = Path(folder)
+    with folder_lock(folder, "kernel cache ($PEDSNN_KERNEL_CACHE)", timeout=timeout()):
+        (folder / TORCH_LOCK).unlink(missing_ok=True)  # left by a killed build: see the module docstring
+        if not (folder / f"{name}.so").exists():
+            print(f"pedsnn: compiling the C++ kernels into {folder} (first use, ~20 s)", file=sys.stderr, flush=True)
+        yield folder
