@@ -52,6 +52,7 @@ def folder_lock(folder, what="folder", timeout=0.0, poll=0.1):
     """Hold the exclusive lock of `folder` (created if needed) for the block; wait up to `timeout`
     seconds for another holder, then a PedsnnError naming its pid."""
     folder = Path(folder)
+    created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_NAME
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -70,4 +71,7 @@ def folder_lock(folder, what="folder", timeout=0.0, poll=0.1):
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield path
     finally:
-        os.close(fd)  # releases the lock; the file stays (removing it would race a waiting process)
+        if created and [p.name for p in folder.iterdir()] == [LOCK_NAME]:
+            path.unlink()  # a run that wrote nothing leaves nothing behind
+            folder.rmdir()
+        os.close(fd)  # releases the lock; else the file stays (removing it would race a waiting process)

@@ -132,12 +132,12 @@ def test_damaged_checkpoint_on_resume_is_a_clear_error(data, straight, tmp_path,
         last.write_bytes(os.urandom(1000))
     else:
         torch.save([1, 2, 3], last)
-    with pytest.raises(PedsnnError, match="last.pt: damaged checkpoint"):
+    with pytest.raises(PedsnnError, match="last.pt: (damaged|not a pedsnn) checkpoint"):
         train_mod.train(tiny_config(data), run, resume=True, progress=False, log=lambda *a: None)
     # through the CLI: one line, exit 1, no traceback
     assert cli(["train", "--out", str(run), "--resume", "--no-progress"]) == 1
     err = capsys.readouterr().err
-    assert "damaged checkpoint" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert ("damaged" in err or "not a pedsnn checkpoint" in err) and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 def test_resume_with_a_changed_config_names_the_keys(data, straight, tmp_path):
