@@ -46,8 +46,11 @@ def _remove(p):
 def write_bytes(path, data: bytes):
     """Write `data` to `path` (not atomic by itself: use it on a temporary) and check its size."""
     path = Path(path)
-    with open(path, "wb") as f:
-        f.write(data)
+    try:
+        with open(path, "wb") as f:
+            f.write(data)
+    except OSError as e:  # a failed write() carries no file name: add it
+        raise OSError(e.errno, e.strerror, str(path)) from None
     size = path.stat().st_size
     if size != len(data):
         raise PedsnnError(f"{path}: wrote {size} of {len(data)} bytes (disk full?); free space and run again")

@@ -16,13 +16,14 @@ NPZ (`write_npz` / `read_npz`): arrays t (float64 s), x, y (uint16), p (int8, +1
 frame_idx. `read_npz` also accepts float32 t and p in {0, 1} (as in v2e_reference's files).
 """
 
+import io
 import json
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_bytes
 from ..errors import PedsnnError
 from .emulate import EVENT_DTYPE
 
@@ -72,7 +73,10 @@ def write_h5(path, events, frame_idx=None, attrs=None, exact_t=True):
     path = Path(path)
     rows, t = _rows(events, path)
     chunk = (max(1, min(len(rows), 16384)), 4)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+    # built in memory, then written with a size check: HDF5 writing straight onto a full disk
+    # ends in a traceback or a crash, a plain write in one OSError naming the file
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
         f.create_dataset("events", data=rows, maxshape=(None, 4), chunks=chunk, compression="gzip")
         if exact_t:
             f.create_dataset("events_t", data=t, maxshape=(None,), chunks=chunk[:1], compression="gzip")
@@ -84,6 +88,8 @@ def write_h5(path, events, frame_idx=None, attrs=None, exact_t=True):
             f.create_dataset("frame_idx", data=fi.astype(np.uint64), compression="gzip")
         for key, value in (attrs or {}).items():
             f.attrs[key] = value if isinstance(value, (str, int, float, bool, np.number)) else json.dumps(value)
+    with atomic_path(path) as tmp:
+        write_bytes(tmp, buf.getbuffer())
 
 
 def append_h5(path, events, frame_idx=None):
