@@ -8,6 +8,7 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
 .venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/python -m pip install -q --no-deps "hdf5plugin==7.1.0"  # the optional --events-codec blosc and its test
 # export (ONNX, NIR) and the NIR round-trip tests; torch pinned in the same command so pip keeps it.
 # spikingjelly asks for torchvision/torchaudio/tensorboard, which its NIR import does not use: --no-deps
 # plus the one dependency that import needs (loguru). snntorch and nirtorch: no deps beyond torch and nir.

@@ -22,6 +22,7 @@ import os
 import shutil
 import sys
 import time
+import warnings
 import zlib
 from pathlib import Path
 
@@ -29,10 +30,13 @@ import numpy as np
 from tqdm import tqdm
 
 from .data import jaad
-from .errors import PedsnnError
-from .events.convert import ConvertParams, convert_sequence, parse_size, read_manifest
+from .errors import DataWarning, PedsnnError
+from .events.convert import (ConvertParams, convert_sequence, damaged_files, parse_size, read_manifest,
+                             written_by_pedsnn)
 from .events.emulate import MODELS, EmulatorParams
 from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
+from .locks import folder_lock, is_stale
+from .paths import check_apart
 
 JAAD_FPS = 30000 / 1001  # 29.97: what the JAAD clips declare; used for `images/` without --fps
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -168,13 +172,18 @@ def plan_jobs(args):
         params = params.for_input(src.width, src.height)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
         jobs.append(dict(name=name, source=src, labels=labels, labels_info=labels_info, params=params,
-                         extra=extra, record=params.record(labels, extra), out_dir=out / name, run_seed=args.seed))
+                         extra=extra, record=params.record(labels, extra), out_dir=out / name, run_seed=args.seed,
+                         # how, not what: these leave the events unchanged, so they stay out of `record`
+                         events_codec=args.events_codec, emulator_threads=args.emulator_threads))
     return jobs, notes
 
 
 def remove_stale_temps(out_dir):
-    """Temporary folders a killed run left beside `out_dir` (`.NAME.tmp-PID`, see atomic_path)."""
+    """Temporary folders a killed run left beside `out_dir` (`.NAME.tmp-PID`, see atomic_path);
+    one whose process still runs belongs to a concurrent conversion and stays."""
     for p in out_dir.parent.glob(f".{out_dir.name}.tmp-*"):
+        if not is_stale(p):
+            continue
         if p.is_dir():
             shutil.rmtree(p, ignore_errors=True)
         else:
@@ -199,14 +208,23 @@ def job_state(job, overwrite):
     manifest = read_manifest(out_dir) if not overwrite else None
     if manifest is not None:
         if manifest.get("params") == job["record"]:
-            return "done"
+            bad = damaged_files(out_dir, manifest)
+            if not bad:
+                return "done"
+            warnings.warn(DataWarning(f"{out_dir}: finished conversion damaged ({'; '.join(bad[:3])}); converting it again"))
+            return "todo"
         diff = _differences(manifest.get("params", {}), job["record"])
         raise PedsnnError(
             f"{out_dir}: holds a finished conversion with other parameters ({'; '.join(diff[:4])}); "
             "use --overwrite to replace it"
         )
-    if not overwrite and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise PedsnnError(f"{out_dir}: exists and is not a finished pedsnn conversion; use --overwrite to replace it")
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        if not overwrite:
+            raise PedsnnError(f"{out_dir}: exists and is not a finished pedsnn conversion; use --overwrite to replace it")
+        if not out_dir.is_dir() or not written_by_pedsnn(out_dir):
+            # --overwrite replaces only what a pedsnn conversion wrote: never someone's own files
+            raise PedsnnError(f"{out_dir}: not written by pedsnn convert (no pedsnn manifest.json), so --overwrite "
+                              "leaves it alone; move it away or choose another output folder")
     return "todo"
 
 
@@ -218,7 +236,8 @@ def run_job(job, progress=None):
     if job["labels_info"]:
         info["labels"] = job["labels_info"]
     return convert_sequence(src, job["out_dir"], job["params"], job["labels"], extra_params=job["extra"],
-                            input_info=info, progress=progress)
+                            input_info=info, progress=progress, events_codec=job.get("events_codec", "gzip"),
+                            emulator_threads=job.get("emulator_threads", 1))
 
 
 def _worker_init():
@@ -302,6 +321,11 @@ def add_arguments(p):
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
+    p.add_argument("--events-codec", choices=("gzip", "blosc"), default="gzip",
+                   help="events.h5 compression: gzip (default; plain h5py reads it) or blosc (LZ4, faster, "
+                        "about 2x larger; readers need `import hdf5plugin`)")
+    p.add_argument("--emulator-threads", type=int, choices=(1, 2), default=1,
+                   help="2: draw each sequence's noise in a second thread (same events; for fewer sequences than cores)")
     p.add_argument("--overwrite", action="store_true", help="replace finished sequences, also ones made with other parameters")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -311,6 +335,12 @@ def main(args):
         raise PedsnnError(f"--workers: must be >= 1, got {args.workers}")
     if args.fps is not None:
         check_fps(args.fps, "--fps")
+    check_apart([args.input, args.labels], args.output)
+    with folder_lock(args.output, "output folder"):
+        return _convert(args)
+
+
+def _convert(args):
     jobs, notes = plan_jobs(args)
     for note in notes:
         tqdm.write(note)

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED, run_convert
+from helpers import SHARED, need, run_convert
 
 from pedsnn.data.dvspedx import discover
 from pedsnn.events.io import read_h5
@@ -49,6 +49,9 @@ def test_rerun_skips_finished_and_other_parameters_need_overwrite(tmp_path, caps
 
     rc, stdout, _ = run_convert(capsys, src, out)
     assert rc == 0 and "2 of 2 sequences already converted" in stdout and mtimes(out) == before
+    # how the events are written is not what they are: another codec or thread count is still done
+    rc, stdout, _ = run_convert(capsys, src, out, "--events-codec", "blosc", "--emulator-threads", "2")
+    assert rc == 0 and "2 of 2 sequences already converted" in stdout and mtimes(out) == before
 
     rc, _, err = run_convert(capsys, src, out, "--pos-thres", "0.3")
     assert rc == 1 and "other parameters" in err and "emulator.pos_thres: 0.15 -> 0.3" in err and "--overwrite" in err
@@ -70,8 +73,7 @@ def test_output_folder_that_is_not_a_conversion_is_not_replaced(tmp_path, capsys
 
 
 def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, capsys):
-    if not VTEST.exists():
-        pytest.skip(f"shared test data not found: {VTEST}")
+    need(VTEST)
     src = tmp_path / "in"
     src.mkdir()
     tiny_video(src / "a_short.avi")
@@ -87,6 +89,7 @@ def test_killed_conversion_resumes_without_redoing_finished_sequences(tmp_path, 
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, f"not killed: exit {proc.returncode}"  # it was running, not done
     assert first.startswith("a_short:"), first + proc.stderr.read()
     assert (out / "a_short" / "manifest.json").exists()
     assert not (out / "b_long" / "manifest.json").exists(), "the run finished before it was killed"

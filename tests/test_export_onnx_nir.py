@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from pedsnn import config
+from pedsnn import config, runs
 from pedsnn.cli import main as cli
 from pedsnn.model import convsnn, export
 from pedsnn.model.convsnn import ConvSNN
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 def save_checkpoint(model, path, **cfg):
     state = {"model": model.float().state_dict(), "config": dataclasses.asdict(config.from_dict(cfg)), "epoch": 1}
-    torch.save(state, path)
+    runs.save_checkpoint(state, path)
     return path
 
 

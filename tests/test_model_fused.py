@@ -3,6 +3,7 @@ be built, where they apply, and each kernel against its torch equivalent."""
 
 
 import pytest
+from helpers import need_kernels
 import torch
 import torch.nn.functional as F
 
@@ -23,6 +24,7 @@ def test_a_failed_build_makes_auto_choose_torch_and_refuses_an_explicit_cpp(monk
     torch.manual_seed(0)
     m = ConvSNN().train()
     assert m.backend == "torch" and "missing.cpp" in fused._error  # the whole error is kept
+    assert fused.build_error() == fused._error.splitlines()[0]  # (need_kernels prints the whole one)
     x = torch.rand(2, 3, 1, 64, 64)
     m(x).sum().backward()
     assert all(p.grad is not None for p in m.parameters())
@@ -42,12 +44,6 @@ def test_kernels_apply_only_to_cpu_float_without_autocast():
     with pytest.raises(PedsnnError, match="CPU only"):
         backends.resolve("cpp", "cuda")
     assert backends.resolve("auto", "cuda") == "torch"
-
-
-def need_kernels():
-    if fused.extension() is None:
-        pytest.skip("C++ kernels unavailable here (no compiler or ninja)")
-    return fused.extension()
 
 
 def spikes(shape, rate, seed, channels_last=True):

@@ -4,7 +4,7 @@
 emulator parameters, seed, empty-frame filter, RGB kept); `emulate_frames` runs the emulator over
 frames and renders each inter-frame interval; `convert_sequence` writes one sequence folder:
 
-    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), streamed while it grows
+    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), written by a background thread
     OUT/<name>/{N}-{Y}.png    one SOURCE frame per interval (t_{N-1}, t_N] ({N}.png unlabelled)
     OUT/<name>/manifest.json  the parameters, the emulator version and counts
     OUT/<name>/rgb/           the resized RGB frames, with keep_rgb
@@ -25,13 +25,13 @@ import cv2
 import numpy as np
 
 from .. import __version__
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_bytes
 from ..errors import PedsnnError
 from . import emulate
-from .emulate import EmulatorParams, EventEmulator, empty_events, preprocess
-from .io import append_h5, write_h5
-from .render import is_empty_frame, to_source_frames
-from .sources import check_fps
+from .emulate import EmulatorParams, EventEmulator, preprocess
+from .io import EventFileWriter
+from .render import interval_index, is_empty_frame, source_frame_from_net, to_source_frames
+from .sources import check_fps, prefetch
 
 MANIFEST = "manifest.json"
 FORMAT = "pedsnn-convert/1"
@@ -124,10 +124,19 @@ class Step:
     size: tuple
 
 
-def emulate_frames(frames, params: ConvertParams, what="frames"):
+def emulate_frames(frames, params: ConvertParams, what="frames", *, threads=1):
     """Yield a Step per frame. `frames`: BGR uint8 images, or `(index, image)` pairs with increasing
     source indices (a FrameSource yields those; a gap is a skipped corrupt frame); times are
-    t_i = index / fps."""
+    t_i = index / fps. The frames are read (a video decoded) in a background thread, a few ahead;
+    `threads` is the emulator's (2: its noise drawn in a second thread; the same events)."""
+    items = prefetch(frames)
+    try:
+        yield from _emulate(items, params, what, threads)
+    finally:
+        items.close()  # also when the caller stops early: the reading thread ends here
+
+
+def _emulate(frames, params, what, threads):
     first_size = emu = t_prev = i_prev = None
     for k, item in enumerate(frames):
         i, frame = item if isinstance(item, tuple) else (k, item)
@@ -136,16 +145,26 @@ def emulate_frames(frames, params: ConvertParams, what="frames"):
         if first_size is None:
             first_size = (w, h)
             W, H = params.for_input(w, h).size
-            emu = EventEmulator(W, H, **dataclasses.asdict(params.emulator), seed=params.seed)
+            emu = EventEmulator(W, H, **dataclasses.asdict(params.emulator), seed=params.seed, threads=threads)
         elif (w, h) != first_size:
             raise PedsnnError(f"{what}: frame {i} is {w}x{h}, earlier frames are {first_size[0]}x{first_size[1]}")
         if i_prev is not None and i <= i_prev:
             raise PedsnnError(f"{what}: frame index {i} after {i_prev}: timestamps must increase")
         t = i / params.fps
         events = emu.generate_events(preprocess(frame, W, H), t)
-        dvs = None if t_prev is None else to_source_frames(events, np.array([t_prev, t]), W, H)[0]
+        dvs = None if t_prev is None else _source_frame(emu, events, t_prev, t)
         yield Step(i, frame, None if t_prev is None else events, dvs, (W, H))
         t_prev, i_prev = t, i
+
+
+def _source_frame(emu, events, t_prev, t):
+    """The interval's SOURCE frame from the emulator's per-pixel counts (no binning of the events);
+    from the events when a sub-step time could fall outside (t_prev, t] (then some events would not
+    count), so the frame is always the one to_source_frames gives."""
+    net, (first, last) = emu.net_counts()
+    if np.all(interval_index(np.array([first, last]), np.array([t_prev, t])) == 0):
+        return source_frame_from_net(net)
+    return to_source_frames(events, np.array([t_prev, t]), emu.width, emu.height)[0]
 
 
 def _as_bgr(frame, what, i):
@@ -161,47 +180,17 @@ def _as_bgr(frame, what, i):
     return frame
 
 
-class EventWriter:
-    """`events.h5` written while it grows, so a long 960x540 clip (~10^5 events per frame) never
-    holds all its events in memory: the first block goes through `io.write_h5` (v2e's layout with
-    resizable datasets), later blocks are appended to the same datasets in the same row format."""
-
-    def __init__(self, path, attrs=None, block_events=2_000_000):
-        self.path, self.attrs, self.block_events = Path(path), attrs, block_events
-        self.buffer, self.n_buffered, self.started = [], 0, False
-        self.n_events = self.n_on = 0
-
-    def add(self, events):
-        if len(events):
-            self.buffer.append(events)
-            self.n_buffered += len(events)
-            self.n_events += len(events)
-            self.n_on += int((events["p"] > 0).sum())
-            if self.n_buffered >= self.block_events:
-                self._flush()
-
-    def _flush(self, frame_idx=None):
-        events = np.concatenate(self.buffer) if self.buffer else empty_events()
-        self.buffer, self.n_buffered = [], 0
-        if self.started:
-            append_h5(self.path, events, frame_idx=frame_idx)
-        else:  # the common case: everything in one write_h5
-            write_h5(self.path, events, frame_idx=frame_idx, attrs=self.attrs)
-            self.started = True
-
-    def close(self, frame_idx=None):
-        self._flush(frame_idx)
-
-
 # ---------------------------------------------------------------- one sequence folder
 
 def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, extra_params=None, input_info=None,
-                     progress=None) -> dict:
+                     progress=None, events_codec="gzip", emulator_threads=1) -> dict:
     """Emulate one sequence and write `out_dir/` atomically (see the module docstring).
 
     `frames` as for `emulate_frames`. `labels`: one 0/1 per source frame (array or {frame: label});
     DVS frame N takes label[N]. `extra_params`: more entries for the manifest's `params` (what else
-    decided the output, e.g. the source's frame limit). Returns the manifest (a dict)."""
+    decided the output, e.g. the source's frame limit). `events_codec` (pedsnn.events.io.EVENT_CODECS)
+    and `emulator_threads` change how, not what, is written: they are not part of `params`, so a
+    re-run with other values still finds the sequence done. Returns the manifest (a dict)."""
     out_dir = Path(out_dir)
     labels = labels_array(labels)
     what = (input_info or {}).get("path", out_dir)
@@ -213,40 +202,44 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
         tmp.mkdir()
         if params.keep_rgb:
             (tmp / "rgb").mkdir()
-        for step in emulate_frames(frames, params, what):
-            i, (W, H) = step.index, step.size
-            if writer is None:
-                size = step.size
-                attrs = {"fps": params.fps, "width": W, "height": H, "seed": params.seed,
-                         "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
-                writer = EventWriter(tmp / "events.h5", attrs=attrs)
-            n_read += 1
-            if params.keep_rgb:
-                cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
-            if step.dvs is not None:
-                writer.add(step.events)
-                counts.append(len(step.events))
-                if params.empty_filter and is_empty_frame(step.dvs):
-                    n_empty += 1
-                else:
-                    name = f"{i}.png"
-                    if labels is not None:
-                        y = int(labels[i]) if i < len(labels) else 255
-                        if y == 255:
-                            raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
-                        name = f"{i}-{y}.png"
-                        n_crossing += y
-                    if not cv2.imwrite(str(tmp / name), step.dvs):
-                        raise PedsnnError(f"{out_dir}: cannot write {name}")
-                    frame_numbers.append(i)
-                    n_written += 1
-            if progress is not None:
-                progress.update(1)
-        if n_read < 2:
-            raise PedsnnError(f"{what}: needs at least 2 readable frames, got {n_read}")
+        try:
+            for step in emulate_frames(frames, params, what, threads=emulator_threads):
+                i, (W, H) = step.index, step.size
+                if writer is None:
+                    size = step.size
+                    attrs = {"fps": params.fps, "width": W, "height": H, "seed": params.seed,
+                             "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
+                    writer = EventFileWriter(tmp / "events.h5", attrs=attrs, codec=events_codec)
+                n_read += 1
+                if params.keep_rgb:
+                    cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
+                if step.dvs is not None:
+                    writer.add(step.events)
+                    counts.append(len(step.events))
+                    if params.empty_filter and is_empty_frame(step.dvs):
+                        n_empty += 1
+                    else:
+                        name = f"{i}.png"
+                        if labels is not None:
+                            y = int(labels[i]) if i < len(labels) else 255
+                            if y == 255:
+                                raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
+                            name = f"{i}-{y}.png"
+                            n_crossing += y
+                        write_png(tmp / name, step.dvs)
+                        frame_numbers.append(i)
+                        n_written += 1
+                if progress is not None:
+                    progress.update(1)
+            if n_read < 2:
+                raise PedsnnError(f"{what}: needs at least 2 readable frames, got {n_read}")
 
-        # v2e's frame_idx: per frame read, the number of events up to and including it
-        writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]))
+            # v2e's frame_idx: per frame read, the number of events up to and including it
+            writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]))
+        except BaseException:
+            if writer is not None:
+                writer.abort()  # its thread and open file end here; atomic_path removes the folder
+            raise
         seconds = time.perf_counter() - started
         skipped = list(getattr(frames, "skipped", []))
         record = dataclasses.replace(params, size=size).record(labels, extra_params)
@@ -276,8 +269,57 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
             "frames_per_second": round(n_read / seconds, 2) if seconds > 0 else None,
             "threads": {"cv2": cv2.getNumThreads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")},
         }
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+        manifest["files"] = file_digests(tmp)
+        write_bytes(tmp / MANIFEST, json.dumps(manifest, indent=2).encode())
     return manifest
+
+
+def write_png(path, image):
+    """Encode in memory and write with a size check: cv2.imwrite reports success on a full disk
+    and leaves a 0-byte file."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise PedsnnError(f"{path}: cannot encode the frame as PNG")
+    write_bytes(path, buf.tobytes())
+
+
+def _sha256(path, block=1 << 20):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_digests(seq_dir) -> dict:
+    """{relative path: {"size", "sha256"}} of every file of a sequence folder but the manifest."""
+    seq_dir = Path(seq_dir)
+    return {str(p.relative_to(seq_dir)): {"size": p.stat().st_size, "sha256": _sha256(p)}
+            for p in sorted(seq_dir.rglob("*")) if p.is_file() and p.name != MANIFEST}
+
+
+def damaged_files(seq_dir, manifest) -> list:
+    """Files of a finished sequence that are missing, or differ in size or checksum from the
+    manifest's record ("name: why"); [] for a manifest from before checksums were recorded."""
+    seq_dir, bad = Path(seq_dir), []
+    for name, rec in (manifest.get("files") or {}).items():
+        p = seq_dir / name
+        if not p.is_file():
+            bad.append(f"{name}: missing")
+        elif p.stat().st_size != rec.get("size"):
+            bad.append(f"{name}: {p.stat().st_size} bytes, {rec.get('size')} recorded")
+        elif _sha256(p) != rec.get("sha256"):
+            bad.append(f"{name}: checksum differs")
+    return bad
+
+
+def written_by_pedsnn(seq_dir) -> bool:
+    """True when `seq_dir/manifest.json` says a pedsnn conversion wrote the folder."""
+    try:
+        m = json.loads((Path(seq_dir) / MANIFEST).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(m, dict) and str(m.get("format", "")).startswith("pedsnn-convert/")
 
 
 def read_manifest(seq_dir):
