@@ -1,7 +1,9 @@
-"""`pedsnn audit`: leakage audit of a split manifest or of a dataset (SPEC §4).
+"""`pedsnn audit`: leakage audit of a split manifest, of a dataset, or of JAAD's annotations alone
+(docs/data.md#leakage-audit).
 
     pedsnn audit RUN/split_manifest.json
     pedsnn audit --jaad DIR --carla-normal DIR --protocol paper [--out audit.json]
+    pedsnn audit --jaad-annotations JAAD_ROOT [--out audit.json]   # all three protocols, no frames needed
 
 On a dataset only file names are read (labels come from `{N}-{Y}.png`), so it is fast even on
 the full DVS-PedX tree.
@@ -28,6 +30,9 @@ def add_arguments(p):
     p.add_argument("manifest", nargs="?", help="a split_manifest.json (else audit the dataset roots given)")
     p.add_argument("--config", help="YAML config (default: the paper's values)")
     p.add_argument("--out", help="write the audit as JSON here")
+    p.add_argument("--jaad-annotations", metavar="DIR",
+                   help="a JAAD root (annotations/, split_ids/): audit the paper, grouped and official splits of the "
+                        "real video structure from the annotations alone (no converted frames needed)")
     g = p.add_argument_group("dataset and protocol (config overrides, as for `pedsnn train`)")
     for name in DATA_KEYS:  # same dest names as config.add_override_args, so overrides_from_args reads them
         g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
@@ -65,6 +70,51 @@ def audit_dataset(cfg) -> dict:
                    m["warnings"], m["skipped_short_sequences"])
 
 
+def audit_jaad_annotations(root, T=9, stride=4, seed=42, split_ids="default") -> dict:
+    """Leakage of each protocol (paper, grouped, official) on the clips of JAAD's annotated videos.
+
+    Clips are cut from each video's annotated frame count and labels, as a conversion without the
+    empty-frame filter would give them; -> {"source", "T", "stride", "videos", "clips",
+    "protocols": {name: {"splits": {split: {"sequences", "clips"}}, "audit": fractions}}}.
+    """
+    from types import SimpleNamespace
+
+    from ..config import Config
+    from .clips import make_clips
+    from .jaad import read_annotations, split_dir
+
+    root = Path(root).expanduser()
+    videos = read_annotations(root)
+    seqs = [SimpleNamespace(id=v.vid, domain="jaad", n_frames=v.n_frames, labels=v.labels)
+            for v in videos.values() if v.n_frames >= T]
+    table = make_clips(seqs, T, stride)
+    protocols = {"paper": Config(protocol="paper", seed=seed, T=T, stride=stride),
+                 "grouped": Config(protocol="grouped", seed=seed, T=T, stride=stride),
+                 "official": Config(jaad_split="official", jaad_split_ids=str(split_dir(root, split_ids)),
+                                    seed=seed, T=T, stride=stride)}
+    out = {"source": str(root), "T": T, "stride": stride, "videos": len(seqs), "clips": len(table.seq),
+           "protocols": {}}
+    for name, cfg in protocols.items():
+        split_idx, _ = splits_mod.make_splits(table, seqs, cfg)
+        overall, _ = splits_mod.leakage_audit(table, split_idx, T, stride)
+        counts = {k: {"sequences": int(len(set(table.seq[ix].tolist()))), "clips": int(len(ix))}
+                  for k, ix in split_idx.items()}
+        out["protocols"][name] = {"leaky": name == "paper", "splits": counts, "audit": overall}
+    return out
+
+
+def format_jaad_report(r) -> str:
+    lines = [f"leakage audit of the JAAD annotations in {r['source']}: {r['videos']} videos, {r['clips']} clips "
+             f"(T={r['T']}, stride {r['stride']})",
+             "  " + " " * 48 + "".join(f"{n:>11}" for n in r["protocols"])]
+    for key, text in KEYS:
+        lines.append(f"  {text:<48}" + "".join(f"{p['audit'][key]:>11.1%}" for p in r["protocols"].values()))
+    for name, p in r["protocols"].items():
+        parts = "  ".join(f"{k} {c['sequences']} seq / {c['clips']} clips" for k, c in p["splits"].items())
+        lines.append(f"  {name:<9}{'(leaky) ' if p['leaky'] else '        '}{parts}")
+    return "\n".join(lines)
+
+
 def _report(source, protocol, leaky, digest, overall, per_domain, domains, warnings=(), skipped=None):
     counts = {
         d: {name: {"sequences": len(e[name]["sequences"]), "clips": e[name]["clips"]} for name in splits_mod.SPLITS}
@@ -94,12 +144,18 @@ def format_report(r) -> str:
 
 
 def main(args):
-    if args.manifest:
+    if args.jaad_annotations:
+        if args.manifest:
+            raise PedsnnError("--jaad-annotations: give either a split manifest or --jaad-annotations, not both")
+        report = audit_jaad_annotations(args.jaad_annotations)
+        print(format_jaad_report(report))
+    elif args.manifest:
         report = audit_manifest(args.manifest)
     else:
         cfg = config.load(args.config, config.overrides_from_args(args))
         report = audit_dataset(cfg)
-    print(format_report(report))
+    if not args.jaad_annotations:
+        print(format_report(report))
     if args.out:
         with atomic_path(args.out) as tmp:
             Path(tmp).write_text(json.dumps(report, indent=1))

@@ -1,4 +1,4 @@
-"""JAAD 2.0 annotations: per-frame crossing labels, video metadata and the official splits (SPEC §3).
+"""JAAD 2.0 annotations: per-frame crossing labels, video metadata and the official splits (docs/data.md#jaad).
 
 The layout is that of the public JAAD repository (github.com/ykotseruba/JAAD):
 `annotations/video_XXXX.xml` (CVAT "interpolation" dumps, one per video), beside it
@@ -121,6 +121,11 @@ def _split_dir(root, name):
         if all((d / f"{s}.txt").is_file() for s in SPLITS):
             return d
     raise PedsnnError(f"{root}: no JAAD split lists '{name}' (expected split_ids/{name}/{{train,val,test}}.txt)")
+
+
+def split_dir(root, name="default") -> Path:
+    """The folder holding the official split `name`'s train/val/test.txt under a JAAD root."""
+    return _split_dir(root, name)
 
 
 def read_split_ids(root, name="default") -> dict[str, list[str]]:
