@@ -86,7 +86,7 @@ def run_synth(out_dir, seed, size, log=print):
         log(f"[demo] synth: {data} is incomplete or from other inputs; rewriting it")
         shutil.rmtree(data)
     log(f"[demo] synth: writing the {size} dataset (seed {seed}) to {data}")
-    synth(data, seed=seed, size=size)
+    synth(data, seed=seed, size=size, log=lambda m: log(f"[demo] {m}"))
     _mark(data, inputs)
     return True
 
@@ -143,7 +143,9 @@ def train_protocols(out_dir, cfgs, data_changed, jobs=2, progress=True, log=prin
 
     from .data.datasets import load_sequences
 
-    load_sequences(cfgs[0], progress=progress)  # fill the frame cache once, before the runs read it
+    t0 = time.time()
+    seqs = load_sequences(cfgs[0], progress=progress)  # fill the frame cache once, before the runs read it
+    log(f"[demo] frame cache: {len(seqs)} sequences ready ({time.time() - t0:.0f} s)")
     log(f"[demo] training {', '.join(c.protocol for c in cfgs)} in {min(jobs, len(cfgs))} parallel processes")
     # spawn, not fork: a forked child of a process that has used OpenMP threads can hang
     with ProcessPoolExecutor(min(jobs, len(cfgs)), mp_context=mp.get_context("spawn")) as pool:
@@ -229,5 +231,5 @@ def main(args):
         for name, m in res[p]["splits"].items():
             cells.append(f"{name} " + ("absent" if m["absent"] else
                                        f"acc {m['accuracy']:.3f} (majority {m['majority_baseline']:.3f})"))
-        print(f"{p:>8}: " + ", ".join(cells))
+        print(f"{p + (' (leaky)' if p == 'paper' else ''):>14}: " + ", ".join(cells))
     print(f"demo finished in {time.time() - t0:.0f} s; report: {res['report']}")

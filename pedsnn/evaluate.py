@@ -1,10 +1,10 @@
-"""Test metrics per split (SPEC §4) and `pedsnn evaluate CHECKPOINT`.
+"""Test metrics per split (docs/data.md#metrics) and `pedsnn evaluate CHECKPOINT`.
 
 The best checkpoint is evaluated without class weights: the class weights only shape the training
 loss; predictions are argmax(logits) and scores are softmax probabilities of the crossing class.
 
 metrics.json (issue 2), one entry per test split `jaad`, `carla_normal`, `carla_adverse`, `combined`:
-    n, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc, pr_auc,
+    n (clips), n_sequences, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc, pr_auc,
     majority_baseline, confusion [[tn, fp], [fn, tp]], ci95 {accuracy: [lo, hi], f1: [lo, hi]}
 plus `absent` (bool) and `notes` ({metric: why it is null or a fallback}).
 
@@ -75,6 +75,7 @@ def split_metrics(y_true, scores, groups, n_boot=1000, seed=42):
         warnings.simplefilter("ignore")  # single-class splits: sklearn warns, we note it instead
         out = {
             "n": int(len(y_true)),
+            "n_sequences": int(len(set(groups))),
             "absent": False,
             "accuracy": float(skm.accuracy_score(y_true, y_pred)),
             "f1": float(skm.f1_score(y_true, y_pred, pos_label=1, zero_division=0)),
@@ -105,7 +106,7 @@ def split_metrics(y_true, scores, groups, n_boot=1000, seed=42):
 
 
 def absent_split(reason):
-    out = {"n": 0, "absent": True, **{k: None for k in METRIC_KEYS}, "confusion": None,
+    out = {"n": 0, "n_sequences": 0, "absent": True, **{k: None for k in METRIC_KEYS}, "confusion": None,
            "ci95": {"accuracy": None, "f1": None}, "notes": {"absent": reason}}
     return out
 
@@ -178,8 +179,9 @@ def write_metrics(doc, path):
 
 def format_table(doc):
     """Plain-text summary of a metrics document, for the terminal."""
-    lines = [f"protocol {doc['protocol']}, best epoch {doc['best_epoch']}",
-             f"{'split':<14} {'n':>6} {'acc':>7} {'f1':>7} {'prec':>7} {'rec':>7} {'bal':>7} "
+    leaky = " (leaky: clip-level split)" if doc["protocol"] == "paper" else ""
+    lines = [f"protocol {doc['protocol']}{leaky}, best epoch {doc['best_epoch']}; CI: 95 %, bootstrap over test sequences",
+             f"{'split':<14} {'clips':>6} {'seqs':>5} {'acc':>7} {'f1':>7} {'prec':>7} {'rec':>7} {'bal':>7} "
              f"{'auc':>7} {'major':>7}  acc 95% CI"]
     fmt = lambda v: f"{v:7.4f}" if isinstance(v, float) else f"{'-':>7}"  # noqa: E731
     for name in SPLITS:
@@ -188,7 +190,7 @@ def format_table(doc):
             lines.append(f"{name:<14} {'absent':>6}")
             continue
         ci = m["ci95"]["accuracy"]
-        lines.append(f"{name:<14} {m['n']:>6} " + " ".join(fmt(m[k]) for k in (
+        lines.append(f"{name:<14} {m['n']:>6} {m.get('n_sequences', '-'):>5} " + " ".join(fmt(m[k]) for k in (
             "accuracy", "f1", "precision", "recall", "balanced_accuracy", "roc_auc", "majority_baseline"))
             + f"  [{ci[0]:.3f}, {ci[1]:.3f}]")
     return "\n".join(lines)

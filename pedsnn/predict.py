@@ -43,6 +43,8 @@ def add_arguments(p):
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--out", default=None, help="also write the rows to this CSV file")
+    p.add_argument("--plot", default=None, metavar="PNG",
+                   help="also plot p(crossing) over time (with the labels where known) to this PNG, and print a summary")
 
 
 def main(args):
@@ -65,6 +67,12 @@ def main(args):
     if len(lat):
         print(f"# {len(lat)} windows: model latency p50 {np.percentile(lat, 50):.2f} ms, "
               f"p99 {np.percentile(lat, 99):.2f} ms, {1000 / max(lat.mean(), 1e-9):.0f} frames/s", file=sys.stderr)
+    if args.plot:
+        from .predict_plot import plot_predictions, summary_line
+
+        summary = summary_line(rows, args.stream)
+        plot_predictions(rows, args.plot, title=f"{Path(args.checkpoint).name} on {args.source}: {summary}")
+        print(f"# {summary}; plot: {args.plot}", file=sys.stderr)
     if args.out:
         from .atomic import atomic_path
 

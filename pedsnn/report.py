@@ -3,7 +3,10 @@
 A run report (`write_run_report(run_dir)`) reads only the run directory: config.yaml,
 split_manifest.json, history.csv, metrics.json, spike_rates.json and last.pt (for the stop reason).
 The demo report (`write_demo_report`) puts the `grouped` and `paper` runs side by side, next to the
-paper's own numbers (SPEC §6), with RGB-vs-DVS strips of the dataset.
+paper's own numbers (docs/model.md#training), with RGB-vs-DVS strips of the dataset.
+
+Figures and tables are meant to stand alone: `paper`-protocol titles say "leaky", error bars say
+what they are (95 % CI, bootstrap over test sequences), strips carry a polarity legend.
 """
 
 import json
@@ -18,13 +21,22 @@ from .config import DOMAINS
 SPLIT_NAMES = {"jaad": "JAAD DVS", "carla_normal": "CARLA DVS (normal)",
                "carla_adverse": "CARLA DVS (adverse)", "combined": "Combined"}
 SPLITS = (*DOMAINS, "combined")
-# SPEC §6: the paper's test table (best checkpoint, epoch 13 of 15, val acc 0.9727)
+# the paper's test table (docs/model.md#training) (best checkpoint, epoch 13 of 15, val acc 0.9727)
 PAPER_TEST = {"jaad": (0.9583, 0.9695, 0.9731, 0.9659), "carla_normal": (0.9779, 0.9478, 0.9701, 0.9264),
               "carla_adverse": (0.9478, 0.8369, 0.9446, 0.7513), "combined": (0.9659, 0.9348, 0.9674, 0.9044)}
 PAPER_BEST = {"val_accuracy": 0.9727, "epoch": 13, "epochs": 15}
 LEAKAGE_NAMES = {"test_clips_from_train_sequences": "test clips whose sequence is also in training",
                  "test_clips_sharing_frames_with_train": "test clips sharing raw frames with a training clip",
                  "test_clips_adjacent_to_train": "test clips with an adjacent training clip"}
+
+
+CI_TEXT = "95 % CI, bootstrap over test sequences"
+SWEEP_HINT = "`pedsnn sweep --preset ablation` repeats both protocols over several seeds"
+
+
+def protocol_title(protocol):
+    """How a protocol is named in a figure title or summary line: `paper` always says it leaks."""
+    return "paper protocol (leaky: clip-level split)" if protocol == "paper" else f"{protocol} protocol"
 
 
 def _plt():
@@ -103,7 +115,7 @@ def plot_split_bars(splits, path, title=""):
         ax.hlines(splits[s]["majority_baseline"], i - 0.4, i + 0.02, color="black", lw=2.5,
                   label="majority baseline (accuracy)" if i == 0 else None)
     ax.set_xticks(x, [SPLIT_NAMES[s] for s in names], fontsize=8)
-    ax.set(ylim=(0, 1.05), ylabel="Score", title=f"Test splits {title}".strip())
+    ax.set(ylim=(0, 1.05), ylabel="Score", title=f"Test splits {title}\nwhiskers: {CI_TEXT}".strip())
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
     _save(fig, path)
@@ -112,7 +124,7 @@ def plot_split_bars(splits, path, title=""):
 def plot_confusions(splits, path, title=""):
     plt = _plt()
     names = [s for s in SPLITS if not splits[s]["absent"]]
-    fig, axes = plt.subplots(1, max(len(names), 1), figsize=(3.1 * max(len(names), 1), 3.1), squeeze=False)
+    fig, axes = plt.subplots(1, max(len(names), 1), figsize=(3.4 * max(len(names), 1), 3.3), squeeze=False)
     for ax, s in zip(axes[0], names):
         cm = np.array(splits[s]["confusion"])
         ax.imshow(cm / max(cm.sum(), 1), cmap="Blues", vmin=0, vmax=1)
@@ -120,30 +132,35 @@ def plot_confusions(splits, path, title=""):
             ax.text(j, i, f"{v}\n{v / max(cm[i].sum(), 1):.0%} of row", ha="center", va="center", fontsize=8,
                     color="white" if v / max(cm.sum(), 1) > 0.5 else "black")
         ax.set_xticks([0, 1], ["non-crossing", "crossing"], fontsize=8)
-        ax.set_yticks([0, 1], ["non-crossing", "crossing"], fontsize=8, rotation=90, va="center")
-        ax.set(xlabel="predicted", ylabel="true", title=f"{SPLIT_NAMES[s]} (n={splits[s]['n']})")
+        ax.set_yticks([0, 1], ["non-\ncrossing", "crossing"], fontsize=8)
+        ax.set(xlabel="predicted", title=f"{SPLIT_NAMES[s]} (n={splits[s]['n']} clips)")
+        if ax is axes[0][0]:
+            ax.set_ylabel("true")
         ax.title.set_fontsize(9)
     if title:
         fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
     _save(fig, path)
 
 
 # ---------------------------------------------------------------- markdown pieces
 
 def metrics_table_md(splits):
-    rows = ["| test split | n | accuracy [95% CI] | F1 [95% CI] | precision | recall | balanced acc. | ROC-AUC | PR-AUC | majority baseline |",
-            "|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+    rows = ["| test split | clips | sequences | accuracy [95% CI] | F1 [95% CI] | precision | recall | balanced acc. | ROC-AUC | PR-AUC | majority baseline |",
+            "|---|---:|---:|---|---|---:|---:|---:|---:|---:|---:|"]
     notes = []
     for s in SPLITS:
         m = splits[s]
         if m["absent"]:
-            rows.append(f"| {SPLIT_NAMES[s]} | absent | | | | | | | | |")
+            rows.append(f"| {SPLIT_NAMES[s]} | absent | | | | | | | | | |")
             continue
         ci = m["ci95"]
-        rows.append(f"| {SPLIT_NAMES[s]} | {m['n']} | {_f(m['accuracy'])} [{_f(ci['accuracy'][0], 3)}, {_f(ci['accuracy'][1], 3)}] "
+        rows.append(f"| {SPLIT_NAMES[s]} | {m['n']} | {m.get('n_sequences', '–')} | {_f(m['accuracy'])} [{_f(ci['accuracy'][0], 3)}, {_f(ci['accuracy'][1], 3)}] "
                     f"| {_f(m['f1'])} [{_f(ci['f1'][0], 3)}, {_f(ci['f1'][1], 3)}] | {_f(m['precision'])} | {_f(m['recall'])} "
                     f"| {_f(m['balanced_accuracy'])} | {_f(m['roc_auc'])} | {_f(m['pr_auc'])} | {_f(m['majority_baseline'])} |")
         notes += [f"- {SPLIT_NAMES[s]}, {k}: {v}" for k, v in m.get("notes", {}).items()]
+    rows += ["", f"CIs: {CI_TEXT} (whole sequences are resampled, not clips, because clips of one sequence are "
+                 "correlated)."]
     return "\n".join(rows + ([""] + notes if notes else []))
 
 
@@ -177,20 +194,22 @@ def leakage_md(runs):
 
 
 def paper_table_md(runs):
-    """Test table in the paper's layout (Acc, F1, Prec, Rec) for each protocol beside SPEC §6."""
+    """Test table in the paper's layout (Acc, F1, Prec, Rec) for each protocol beside the paper's numbers."""
     protos = list(runs)
-    rows = ["| Test split | source | Acc. | F1 | Prec. | Rec. | majority baseline | n |",
-            "|---|---|---:|---:|---:|---:|---:|---:|"]
+    rows = ["| Test split | source | Acc. | F1 | Prec. | Rec. | majority baseline | clips | sequences |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for s in SPLITS:
         for i, p in enumerate(protos):
             m = runs[p]["splits"][s]
             first = SPLIT_NAMES[s] if i == 0 else ""
+            src = f"`{p}`{' (leaky)' if p == 'paper' else ''} (this demo)"
             if m["absent"]:
-                rows.append(f"| {first} | `{p}` (this demo) | absent | | | | | |")
+                rows.append(f"| {first} | {src} | absent | | | | | | |")
             else:
-                rows.append(f"| {first} | `{p}` (this demo) | {_f(m['accuracy'])} | {_f(m['f1'])} | "
-                            f"{_f(m['precision'])} | {_f(m['recall'])} | {_f(m['majority_baseline'])} | {m['n']} |")
-        rows.append("| | paper (reported, real data) | " + " | ".join(f"{v:.4f}" for v in PAPER_TEST[s]) + " | | |")
+                rows.append(f"| {first} | {src} | {_f(m['accuracy'])} | {_f(m['f1'])} | "
+                            f"{_f(m['precision'])} | {_f(m['recall'])} | {_f(m['majority_baseline'])} | {m['n']} "
+                            f"| {m.get('n_sequences', '–')} |")
+        rows.append("| | paper (reported, real data, leaky) | " + " | ".join(f"{v:.4f}" for v in PAPER_TEST[s]) + " | | | |")
     return "\n".join(rows)
 
 
@@ -207,8 +226,9 @@ def spike_rates_md(rates_by_run):
             "|---|" + "---:|" * len(cols)]
     for layer in layers:
         rows.append(f"| {layer} | " + " | ".join(_f(rates_by_run[n][d].get(layer)) for n, d in cols) + " |")
-    rows.append("| clips | " + " | ".join(str(rates_by_run[n][d].get("n_clips", "")) for n, d in cols) + " |")
-    return "\n".join(rows)
+    counts = ", ".join(f"`{n}` {SPLIT_NAMES.get(d, d)} {rates_by_run[n][d]['n_clips']}" for n, d in cols
+                       if "n_clips" in rates_by_run[n][d])
+    return "\n".join(rows) + (f"\n\nTest clips measured: {counts}." if counts else "")
 
 
 def manifest_md(manifest):
@@ -269,10 +289,11 @@ def write_run_report(run_dir):
     manifest = _read_json(run_dir / "split_manifest.json", {})
     rates = _read_json(run_dir / "spike_rates.json", {})
     stop = _stop_reason(run_dir)
-    tag = f"(`{cfg['protocol']}` protocol)"
-    plot_training_curves(history, run_dir / "training_curves.png", title=f"({cfg['protocol']})")
-    plot_split_bars(metrics["splits"], run_dir / "split_bars.png", title=f"({cfg['protocol']}, best epoch {metrics['best_epoch']})")
-    plot_confusions(metrics["splits"], run_dir / "confusion.png", title=f"{cfg['protocol']} protocol, best checkpoint")
+    name = protocol_title(cfg["protocol"])
+    tag = f"({name})"
+    plot_training_curves(history, run_dir / "training_curves.png", title=f"({name})")
+    plot_split_bars(metrics["splits"], run_dir / "split_bars.png", title=f"({name}, best epoch {metrics['best_epoch']})")
+    plot_confusions(metrics["splits"], run_dir / "confusion.png", title=f"{name}, best checkpoint")
     roots = ", ".join(f"{d}=`{cfg[d]}`" for d in DOMAINS if cfg.get(d)) or "none"
     md = [f"# Run report {tag}", "",
           f"Run directory `{run_dir}`. Data roots: {roots}. Epochs ≤ {cfg['epochs']}, batch {cfg['batch_size']}, "
@@ -282,8 +303,7 @@ def write_run_report(run_dir):
           manifest_md(manifest), "",
           f"## Test metrics (best checkpoint, epoch {metrics['best_epoch']}, evaluated without class weights)", "",
           metrics_table_md(metrics["splits"]), "",
-          "Confidence intervals resample whole sequences (not clips). Majority baseline = accuracy of always "
-          "predicting the split's majority class.", "",
+          "Majority baseline = accuracy of always predicting the split's majority class.", "",
           "![per-split accuracy and F1](split_bars.png)", "", "![confusion matrices](confusion.png)", "",
           "## Training curves", "", "![training curves](training_curves.png)", "",
           "## Per-epoch validation", "", epoch_table_md(history, stop), ""]
@@ -356,7 +376,13 @@ def plot_rgb_dvs_strip(domain_root, path, domain, n=6, seed=0):
                 ax.set_ylabel(name, fontsize=8)
     seq_names = ", ".join(f"{'crossing' if c else 'non-crossing'}: {f.name}" for c, f in picked)
     fig.suptitle(f"{SPLIT_NAMES.get(domain, domain)} — {seq_names}", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    from matplotlib.patches import Patch
+
+    swatches = [Patch(facecolor=c, edgecolor="black", label=t) for c, t in
+                (("white", "ON (brighter)"), ("black", "OFF (darker)"), ("#7f7f7f", "no net event"))]
+    fig.legend(handles=swatches, loc="lower center", ncol=3, fontsize=8, frameon=False,
+               title="DVS pixel polarity (net events in the frame interval); y = crossing label", title_fontsize=8)
     _save(fig, path)
     return True
 
@@ -399,9 +425,48 @@ def findings_md(runs):
                        f"F1 {a['f1']:.3f} vs {n['f1']:.3f}.")
     g, q = runs.get("grouped"), runs.get("paper")
     if g and q and not g["splits"]["combined"]["absent"] and not q["splits"]["combined"]["absent"]:
-        out.append(f"- Combined accuracy `paper` minus `grouped`: "
-                   f"{q['splits']['combined']['accuracy'] - g['splits']['combined']['accuracy']:+.3f}.")
+        out.append("- " + protocol_comparison(g["splits"]["combined"], q["splits"]["combined"]))
     return out
+
+
+def protocol_comparison(grouped, paper, seeds=1):
+    """One sentence on combined accuracy `paper` (leaky) vs `grouped` that claims only what the data shows."""
+    gap = paper["accuracy"] - grouped["accuracy"]
+    (glo, ghi), (plo, phi) = grouped["ci95"]["accuracy"], paper["ci95"]["accuracy"]
+    overlap = plo <= ghi and glo <= phi
+    text = (f"Combined accuracy `paper` (leaky) minus `grouped`: {gap:+.3f} "
+            f"(95 % CIs [{plo:.3f}, {phi:.3f}] and [{glo:.3f}, {ghi:.3f}]). ")
+    if overlap:
+        text += (f"With {seeds} training seed and overlapping CIs this run does not show that the clip-level split "
+                 f"inflates accuracy here; ")
+    else:
+        text += (f"The CIs do not overlap, but they cover test-sequence resampling of {seeds} training seed only; ")
+    return text + f"{SWEEP_HINT} to measure the gap over seeds. The leakage audit below is exact either way."
+
+
+def balance_md(data_roots):
+    """How the classes split over the scene factors that could be shortcuts (ego car stopped or moving),
+    from each synth sequence's scene.json; '' when there is no scene metadata."""
+    rows = []
+    for domain, root in data_roots.items():
+        scenes = [json.loads(p.read_text()) for p in sorted(Path(root).glob("*/scene.json"))] if root else []
+        scenes = [sc for sc in scenes if "car_stopped" in sc and "crossing" in sc]
+        if not scenes:
+            continue
+        n = {(c, st): sum(sc["crossing"] == c and sc["car_stopped"] == st for sc in scenes)
+             for c in (True, False) for st in (True, False)}
+        share = lambda c: n[(c, True)] / max(n[(c, True)] + n[(c, False)], 1)  # noqa: E731
+        rows.append(f"| {SPLIT_NAMES.get(domain, domain)} | {n[(True, True)]} / {n[(True, False)]} | "
+                    f"{n[(False, True)]} / {n[(False, False)]} | {share(True):.0%} | {share(False):.0%} |")
+    if not rows:
+        return ""
+    return "\n".join(["Scene factors that a model could use as a shortcut instead of the pedestrian: if the ego car "
+                      "stopped mostly for crossing pedestrians, 'car stopped' alone would predict the label. From "
+                      "each sequence's `scene.json`:", "",
+                      "| domain | crossing seqs: car stopped / moving | non-crossing seqs: car stopped / moving "
+                      "| crossing: share stopped | non-crossing: share stopped |",
+                      "|---|---:|---:|---:|---:|", *rows, "",
+                      "Similar shares in the two classes mean the ego motion carries no label information."])
 
 
 def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
@@ -428,7 +493,8 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
     if timings:
         md += ["Wall time per stage (measured when the stage ran): " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
                + f"; total {sum(timings.values()) / 60:.1f} min.", ""]
-    md += ["## Side by side", "", "| | " + " | ".join(f"`{p}`" for p in runs) + " |", "|---|" + "---:|" * len(runs)]
+    md += ["## Side by side", "", "| | " + " | ".join(f"`{p}`" + (" (leaky)" if p == "paper" else "") for p in runs)
+           + " |", "|---|" + "---:|" * len(runs)]
     for s in SPLITS:
         md.append(f"| {SPLIT_NAMES[s]} accuracy (majority baseline) | " + " | ".join(
             "absent" if runs[p]["splits"][s]["absent"] else
@@ -444,19 +510,22 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
         md += ["## The data: RGB frames and their DVS frames, per domain and class", ""]
     if synth_summary:
         md += [dataset_md(synth_summary), ""]
+    balance = balance_md(data_roots)
+    if balance:
+        md += [balance, ""]
     if strips:
         md += [f"![{SPLIT_NAMES.get(d, d)}]({f})\n" for d, f in strips]
     md += ["## Test results in the paper's layout", "",
-           f"Best checkpoint of each run, evaluated without class weights. The paper's numbers (SPEC §6) are for its "
+           f"Best checkpoint of each run, evaluated without class weights. The paper's numbers (docs/model.md#training) are for its "
            f"real data (best val acc {PAPER_BEST['val_accuracy']} at epoch {PAPER_BEST['epoch']} of "
            f"{PAPER_BEST['epochs']}, clip-level split); they are a reference for the shape of the table, not a target "
            f"for the synthetic demo data.", "", paper_table_md(runs), ""]
     for p in runs:
-        md += [f"### `{p}`: all metrics", "", metrics_table_md(runs[p]["splits"]), "",
+        md += [f"### `{p}`{' (leaky: clip-level split)' if p == 'paper' else ''}: all metrics", "", metrics_table_md(runs[p]["splits"]), "",
                f"![{p} bars]({rel(run_dirs[p], 'split_bars.png')}) ![{p} confusion]({rel(run_dirs[p], 'confusion.png')})", ""]
     md += ["## Per-epoch validation (as in the paper's table)", ""]
     for p in runs:
-        md += [f"### `{p}`", "", epoch_table_md(histories[p], stops[p]), "",
+        md += [f"### `{p}`{' (leaky)' if p == 'paper' else ''}", "", epoch_table_md(histories[p], stops[p]), "",
                f"![{p} training curves]({rel(run_dirs[p], 'training_curves.png')})", ""]
     md += ["## Spike rates per layer (best checkpoint, test clips)", "",
            "Mean spikes per neuron and timestep of each LIF layer.", "", spike_rates_md(rates), "",

@@ -42,13 +42,15 @@ def add_arguments(p):
     p.add_argument("out", help="output folder (gets jaad/, carla_normal/, carla_adverse/, synth.json)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same dataset (default 0)")
     p.add_argument("--size", default="small", choices=list(SIZES),
-                   help="small: 48 sequences of 64-84 frames per domain (the demo's); medium: 100; large: 300")
+                   help="tiny: 4 sequences per domain (tests, `pedsnn demo --size tiny`); small: 48 sequences of 64-84 frames "
+                        "per domain; medium: 100 of 64-120 frames (what `pedsnn demo` uses by default); large: 300 "
+                        "(default: small)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, one thread each (default 2)")
 
 
 def main(args):
     t0 = time.time()
-    roots = synth(args.out, seed=args.seed, size=args.size, workers=args.workers)
+    roots = synth(args.out, seed=args.seed, size=args.size, workers=args.workers, log=print)
     summary = json.loads((Path(args.out) / "synth.json").read_text())
     for d, root in roots.items():
         s = summary["domains"][d]
@@ -153,8 +155,24 @@ def _summarise(metas):
     }
 
 
-def synth(out_dir, seed=0, size="small", workers=2):
+def _progress(items, total, log=None):
+    """Pass `items` through with progress: a tqdm bar on a terminal, and with `log` one line at each
+    quarter of the way (so a log file gets a few clean lines, not bar fragments)."""
+    import time
+
+    from tqdm import tqdm
+
+    t0, next_mark = time.time(), 1
+    for k, item in enumerate(tqdm(items, total=total, desc="synth", unit="seq", disable=None, leave=False), 1):
+        if log is not None and k * 4 >= next_mark * total:
+            log(f"synth: {k}/{total} sequences ({time.time() - t0:.0f} s)")
+            next_mark = k * 4 // total + 1
+        yield item
+
+
+def synth(out_dir, seed=0, size="small", workers=2, log=None):
     """Write the three-domain dataset under `out_dir`; returns {domain: root path}.
+`log`: called with a progress line at each quarter of the work.
 
     The domain roots are built in a work folder and moved into place when all are complete."""
     if size not in SIZES:
@@ -179,9 +197,9 @@ def synth(out_dir, seed=0, size="small", workers=2):
             import multiprocessing as mp
 
             with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
-                metas = pool.map(_one, jobs, chunksize=1)
+                metas = list(_progress(pool.imap(_one, jobs, chunksize=1), len(jobs), log))
         else:
-            metas = [_one(j) for j in jobs]
+            metas = list(_progress(map(_one, jobs), len(jobs), log))
         summary = {
             "seed": int(seed), "size": size, "fps": FPS, "frame_size": [OUT_SIZE, OUT_SIZE],
             "domains": {d: _summarise([m for m in metas if m["domain"] == d]) for d in DOMAINS},
