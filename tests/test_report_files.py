@@ -72,7 +72,7 @@ def test_demo_report_puts_protocols_side_by_side_with_the_paper_and_strips(tmp_p
     assert "ABOUT" in md
     assert "0.9583 | 0.9695 | 0.9731 | 0.9659" in md  # the paper's JAAD row (SPEC §6)
     assert "97.0%" in md and "**yes**" in md  # paper protocol's leakage, flagged leaky
-    assert "`grouped` (this demo)" in md and "`paper` (this demo)" in md
+    assert "`grouped` (this demo)" in md and "`paper` (leaky) (this demo)" in md
     assert "(strip_jaad.png)" in md and "(strip_carla_normal.png)" in md and "strip_carla_adverse" not in md
     assert_png(tmp_path / "strip_jaad.png")
     assert "grouped/training_curves.png" in md and "paper/report.md" in md
