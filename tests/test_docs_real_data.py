@@ -43,8 +43,10 @@ def jaad_root(tmp_path_factory):
 def test_real_data_guide_commands(jaad_root, tmp_path, capsys, one_thread):
     out = tmp_path / "dvs" / "jaad"
     assert cli(["audit", "--jaad-annotations", str(jaad_root)]) == 0
-    assert cli(["convert", str(jaad_root), str(out), "--empty-filter", "--workers", "2", "--no-progress"]) == 0
+    assert cli(["convert", str(jaad_root), str(out), "--workers", "2", "--no-progress"]) == 0
     assert len([d for d in out.iterdir() if d.is_dir()]) == len(VIDEOS)
+    # the guide gives no --empty-filter: a JAAD root gets the filter by default
+    assert all(json.loads(m.read_text())["params"]["empty_filter"] is True for m in out.glob("*/manifest.json"))
     tiny = ["--epochs", "1", "--max-train-clips", "32", "--bootstrap", "20", "--workers", "0", "--threads", "1"]
     runs = tmp_path / "runs"
     assert cli(["train", "--out", str(runs / "paper"), "--protocol", "paper", "--jaad", str(out), *tiny]) == 0

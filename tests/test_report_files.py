@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 
 from pedsnn import config, report
-from pedsnn.evaluate import SPLITS, absent_split, metrics_document, split_metrics
-from pedsnn.train import write_history
+from pedsnn.config import TEST_SPLITS as SPLITS
+from pedsnn.evaluate import absent_split, metrics_document, split_metrics
+from pedsnn.runs import write_history
 from test_train_fixtures import write_dataset
 
 AUDIT = {"test_clips_from_train_sequences": 0.0, "test_clips_sharing_frames_with_train": 0.0,
@@ -33,7 +34,7 @@ def fake_run(run, protocol="grouped", leak=0.0, absent=("carla_adverse",)):
         splits[s] = split_metrics(y, np.clip(y * 0.6 + rng.random(60) * 0.5, 0, 1), np.repeat(np.arange(6), 10), 100)
     splits["combined"] = splits["jaad"]
     audit = {k: leak for k in AUDIT}
-    (run / "metrics.json").write_text(json.dumps(metrics_document(cfg, 3, audit, splits)))
+    (run / "metrics.json").write_text(json.dumps(metrics_document(cfg, 3, audit, splits, "torch")))
     (run / "split_manifest.json").write_text(json.dumps({"leaky": leak > 0, "hash": "ab" * 32, "domains": {
         "jaad": {s: {"sequences": ["jaad/a"], "clips": 10, "crossing_clips": 4} for s in ("train", "val", "test")}},
         "warnings": ["something to know"]}))
@@ -70,7 +71,7 @@ def test_demo_report_puts_protocols_side_by_side_with_the_paper_and_strips(tmp_p
     roots["carla_adverse"] = str(tmp_path / "data" / "carla_adverse")  # absent domain: no strip
     md = report.write_demo_report(tmp_path, runs, roots, about="ABOUT").read_text()
     assert "ABOUT" in md
-    assert "0.9583 | 0.9695 | 0.9731 | 0.9659" in md  # the paper's JAAD row (SPEC §6)
+    assert "0.9583 | 0.9695 | 0.9731 | 0.9659" in md  # the paper's JAAD row (docs/model.md#training)
     assert "97.0%" in md and "**yes**" in md  # paper protocol's leakage, flagged leaky
     assert "`grouped` (this demo)" in md and "`paper` (leaky) (this demo)" in md
     assert "(strip_jaad.png)" in md and "(strip_carla_normal.png)" in md and "strip_carla_adverse" not in md

@@ -11,19 +11,18 @@ the full DVS-PedX tree.
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 from .. import config
 from ..atomic import atomic_path
 from ..errors import PedsnnError
-from . import splits as splits_mod
+from . import manifest as manifest_mod
+from .clips import make_clips
+from .jaad import read_annotations, split_dir
+from .splits import PARTS, leakage_audit, make_splits
 
 DATA_KEYS = ("jaad", "carla_normal", "carla_adverse", "protocol", "jaad_split", "jaad_split_ids", "split", "T",
              "stride", "seed")
-KEYS = (
-    ("test_clips_from_train_sequences", "test clips whose sequence is also in training"),
-    ("test_clips_sharing_frames_with_train", "test clips sharing frames with a training clip"),
-    ("test_clips_adjacent_to_train", "test clips adjacent to a training clip"),
-)
 
 
 def add_arguments(p):
@@ -33,36 +32,23 @@ def add_arguments(p):
     p.add_argument("--jaad-annotations", metavar="DIR",
                    help="a JAAD root (annotations/, split_ids/): audit the paper, grouped and official splits of the "
                         "real video structure from the annotations alone (no converted frames needed)")
-    g = p.add_argument_group("dataset and protocol (config overrides, as for `pedsnn train`)")
-    for name in DATA_KEYS:  # same dest names as config.add_override_args, so overrides_from_args reads them
-        g.add_argument(f"--{name.replace('_', '-')}", dest=f"cfg_{name}", metavar="V", default=None)
+    config.add_override_args(p, DATA_KEYS, "dataset and protocol (config overrides, as for `pedsnn train`)")
 
 
 def audit_manifest(path) -> dict:
-    path = Path(path)
+    manifest = manifest_mod.read(path)
     try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PedsnnError(f"{path}: split manifest not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise PedsnnError(f"{path}: not a readable JSON split manifest ({e})") from None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("assignment"), dict):
-        raise PedsnnError(f"{path}: not a pedsnn split manifest (no 'assignment')")
-    try:
-        digest = splits_mod.assignment_hash(manifest["assignment"])
-        table, split_idx = splits_mod.table_from_manifest(manifest)
+        table, split_idx = manifest_mod.to_table(manifest)
         T, stride = int(manifest["T"]), int(manifest["stride"])
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise PedsnnError(f"{path}: malformed split manifest ({e})") from None
-    if manifest.get("hash") not in (None, digest):
-        raise PedsnnError(f"{path}: assignment does not match the manifest's hash (edited or damaged)")
-    overall, per_domain = splits_mod.leakage_audit(table, split_idx, T, stride)
-    return _report(str(path), manifest.get("protocol"), bool(manifest.get("leaky")), digest, overall, per_domain,
-                   manifest.get("domains", {}), manifest.get("warnings", []))
+    overall, per_domain = leakage_audit(table, split_idx, T, stride)
+    return _report(str(path), manifest.get("protocol"), bool(manifest.get("leaky")), manifest["hash"], overall,
+                   per_domain, manifest.get("domains", {}), manifest.get("warnings", []))
 
 
 def audit_dataset(cfg) -> dict:
-    from .datasets import plan
+    from .datasets import plan  # imports torch, which auditing a manifest does not need
 
     _, _, _, m = plan(cfg)
     src = ", ".join(f"{d}={getattr(cfg, d)}" for d in config.DOMAINS if getattr(cfg, d))
@@ -77,26 +63,20 @@ def audit_jaad_annotations(root, T=9, stride=4, seed=42, split_ids="default") ->
     empty-frame filter would give them; -> {"source", "T", "stride", "videos", "clips",
     "protocols": {name: {"splits": {split: {"sequences", "clips"}}, "audit": fractions}}}.
     """
-    from types import SimpleNamespace
-
-    from ..config import Config
-    from .clips import make_clips
-    from .jaad import read_annotations, split_dir
-
     root = Path(root).expanduser()
     videos = read_annotations(root)
     seqs = [SimpleNamespace(id=v.vid, domain="jaad", n_frames=v.n_frames, labels=v.labels)
             for v in videos.values() if v.n_frames >= T]
     table = make_clips(seqs, T, stride)
-    protocols = {"paper": Config(protocol="paper", seed=seed, T=T, stride=stride),
-                 "grouped": Config(protocol="grouped", seed=seed, T=T, stride=stride),
-                 "official": Config(jaad_split="official", jaad_split_ids=str(split_dir(root, split_ids)),
+    protocols = {"paper": config.Config(protocol="paper", seed=seed, T=T, stride=stride),
+                 "grouped": config.Config(protocol="grouped", seed=seed, T=T, stride=stride),
+                 "official": config.Config(jaad_split="official", jaad_split_ids=str(split_dir(root, split_ids)),
                                     seed=seed, T=T, stride=stride)}
     out = {"source": str(root), "T": T, "stride": stride, "videos": len(seqs), "clips": len(table.seq),
            "protocols": {}}
     for name, cfg in protocols.items():
-        split_idx, _ = splits_mod.make_splits(table, seqs, cfg)
-        overall, _ = splits_mod.leakage_audit(table, split_idx, T, stride)
+        split_idx, _ = make_splits(table, seqs, cfg)
+        overall, _ = leakage_audit(table, split_idx, T, stride)
         counts = {k: {"sequences": int(len(set(table.seq[ix].tolist()))), "clips": int(len(ix))}
                   for k, ix in split_idx.items()}
         out["protocols"][name] = {"leaky": name == "paper", "splits": counts, "audit": overall}
@@ -107,7 +87,7 @@ def format_jaad_report(r) -> str:
     lines = [f"leakage audit of the JAAD annotations in {r['source']}: {r['videos']} videos, {r['clips']} clips "
              f"(T={r['T']}, stride {r['stride']})",
              "  " + " " * 48 + "".join(f"{n:>11}" for n in r["protocols"])]
-    for key, text in KEYS:
+    for key, text in manifest_mod.LEAKAGE.items():
         lines.append(f"  {text:<48}" + "".join(f"{p['audit'][key]:>11.1%}" for p in r["protocols"].values()))
     for name, p in r["protocols"].items():
         parts = "  ".join(f"{k} {c['sequences']} seq / {c['clips']} clips" for k, c in p["splits"].items())
@@ -117,7 +97,7 @@ def format_jaad_report(r) -> str:
 
 def _report(source, protocol, leaky, digest, overall, per_domain, domains, warnings=(), skipped=None):
     counts = {
-        d: {name: {"sequences": len(e[name]["sequences"]), "clips": e[name]["clips"]} for name in splits_mod.SPLITS}
+        d: {name: {"sequences": len(e[name]["sequences"]), "clips": e[name]["clips"]} for name in PARTS}
         for d, e in domains.items()
     }
     out = {"source": source, "protocol": protocol, "leaky": leaky, "hash": digest, "audit": overall,
@@ -131,11 +111,11 @@ def format_report(r) -> str:
     lines = [f"leakage audit of {r['source']}",
              f"protocol: {r['protocol']}{'  (LEAKY: clip-level split)' if r['leaky'] else ''}   hash {r['hash'][:12]}"]
     for d, c in r["splits"].items():
-        parts = "  ".join(f"{n} {c[n]['sequences']} seq / {c[n]['clips']} clips" for n in splits_mod.SPLITS)
+        parts = "  ".join(f"{n} {c[n]['sequences']} seq / {c[n]['clips']} clips" for n in PARTS)
         lines.append(f"  {d:<14} {parts}")
     header = "  " + " " * 48 + "".join(f"{d:>15}" for d in r["per_domain"]) + f"{'all':>10}"
     lines.append(header)
-    for key, text in KEYS:
+    for key, text in manifest_mod.LEAKAGE.items():
         row = "".join(f"{r['per_domain'][d][key]:>15.1%}" for d in r["per_domain"])
         lines.append(f"  {text:<48}{row}{r['audit'][key]:>10.1%}")
     for w in r["warnings"]:

@@ -1,4 +1,4 @@
-"""64x64 grey frame cache (SPEC §3).
+"""64x64 grey frame cache (docs/data.md#cache).
 
 Each sequence is decoded once (grey, then cv2.resize INTER_AREA to frame_size x frame_size) and
 stored as `<cache_dir>/<name>-<hash of source path>.npz` holding `frames` uint8 [F, S, S],
