@@ -315,7 +315,7 @@ def add_arguments(p):
                    help="v2e (default: what v2e computes) or paper (the paper's literal formulas, for ablations)")
     p.add_argument("--seed", type=int, default=0, help="emulator seed; each sequence derives its own from it (default 0)")
     p.add_argument("--empty-filter", action=argparse.BooleanOptionalAction, default=None,
-                   help="drop near-empty DVS frames (docs/emulator.md#empty-frame-filter); default: on for a JAAD "
+                   help="drop near-empty DVS frames (docs/emulator.md#empty-filter); default: on for a JAAD "
                         "root (the paper's pipeline), off for other inputs")
     p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")

@@ -139,7 +139,7 @@ def test_unknown_cross_value_is_refused(jaad_root, tmp_path):
 
 @pytest.mark.slow
 def test_paper_protocol_leaks_for_nearly_all_test_clips_on_the_real_jaad_video_structure(videos):
-    """SPEC §4: neighbouring clips share 5 of 9 frames, so a clip-level split of the real JAAD
+    """docs/data.md#why-clip-splits-leak: neighbouring clips share 5 of 9 frames, so a clip-level split of the real JAAD
     videos puts a near-duplicate of ~99 % of test clips in training; sequence-grouped splits none."""
     from types import SimpleNamespace
 

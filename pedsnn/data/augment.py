@@ -1,4 +1,4 @@
-"""Clip-consistent augmentation (SPEC §4): one draw per clip, applied identically to all T frames,
+"""Clip-consistent augmentation (docs/data.md#training-set): one draw per clip, applied identically to all T frames,
 so the frame-to-frame dynamics the LIF neurons integrate stay intact. JAAD training clips only.
 
 Functional: `params = draw(rng, cfg)` then `apply(clip, params)`; the datasets derive `rng` from

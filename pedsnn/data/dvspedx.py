@@ -1,4 +1,4 @@
-"""DVS-PedX layout reader (SPEC §3): find sequence folders under a root and parse frame names.
+"""DVS-PedX layout reader (docs/data.md#dvs-pedx): find sequence folders under a root and parse frame names.
 
 A sequence folder is any folder (found recursively) holding frames named `{N}-{Y}.png|jpg`
 (N = the first `(\\d+)-` match, Y = the last `-` field, 0 or 1) or unlabelled `{N}.png|jpg`.

@@ -1,4 +1,4 @@
-"""The Conv-SNN (SPEC §5): LIF neuron and surrogate (`lif`), the network (`convsnn`), streaming
+"""The Conv-SNN (docs/model.md#architecture): LIF neuron and surrogate (`lif`), the network (`convsnn`), streaming
 inference (`stream`) and the benchmarks behind `pedsnn bench train|stream` (`bench`)."""
 
 from .convsnn import N_PARAMS, ConvSNN

@@ -1,4 +1,4 @@
-"""The paper's Conv-SNN (docs/model.md#conv-snn): three ConvLIF blocks, an FC-LIF layer and a linear readout.
+"""The paper's Conv-SNN (docs/model.md#architecture): three ConvLIF blocks, an FC-LIF layer and a linear readout.
 
 Per timestep t on a 1x64x64 frame:
     ConvLIF-1 Conv(1->16, 3x3, pad 1, no bias) + BN2d + MaxPool 2 + LIF -> 16x32x32
