@@ -1,0 +1,460 @@
+"""Event files of every kind -> the project's event array (`EVENT_DTYPE`), and back.
+
+Formats (the name is the suffix, except `.raw`, whose EVT version comes from its header):
+
+| format | suffix | read | write | notes |
+|---|---|---|---|---|
+| h5 | .h5 .hdf5 | yes | yes (default) | v2e's layout, `pedsnn.events.io` |
+| npz | .npz | yes | yes | `pedsnn.events.io`; no geometry stored |
+| aedat4 | .aedat4 | yes | yes | iniVation DV (DAVIS, DVXplorer); first event track |
+| evt2, evt2.1, evt3 | .raw | yes | evt2, evt3 | Prophesee Metavision; faery cannot write EVT 2.1 |
+| dat | .dat | yes | yes | Prophesee DAT 2 (CD events) |
+| es | .es | yes | yes | Event Stream (DVS events) |
+| csv | .csv | yes | yes | `t,x,y,p` lines, t in integer µs, p 0/1, an optional header line; faery's header `t,x@W,y@H,on` carries the geometry |
+
+The camera formats are decoded and encoded by faery (LGPL-3.0, `pip install faery`), imported
+only here, inside the functions that use it.
+
+Time origin: `t` keeps the camera's absolute time (seconds, float64, = the file's microseconds
+/ 1e6; exact, since any µs count below 2^53 is held exactly), not time since the first event.
+Frame builders (`pedsnn frames`, `pedsnn predict` on a camera file) start their intervals at the
+first event. Writers round t to the nearest µs, so write -> read is bit-exact in µs, x, y and p.
+
+Sensor geometry (`sensor_size`): the file's own, where it states one (AEDAT4, ES, pedsnn HDF5,
+an EVT/DAT header with a geometry line, faery's CSV header); else the sensor of the Prophesee
+header's `plugin_name` (`PROPHESEE_PLUGINS`; faery's 1280x720 default is never taken); else the
+caller's override (`--sensor-size WxH`); else the bounding box of the coordinates, with a warning.
+An explicit override beats the plugin table (a guess from the camera model) but not a geometry
+the file states: a different one is an error. An event outside the geometry is a PedsnnError
+naming the file and the event.
+"""
+
+import os
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PedsnnError
+from .emulate import EVENT_DTYPE, empty_events
+
+SUFFIX_FORMAT = {".h5": "h5", ".hdf5": "h5", ".npz": "npz", ".aedat4": "aedat4", ".raw": "evt",
+                 ".dat": "dat", ".es": "es", ".csv": "csv"}
+READ_FORMATS = ("h5", "npz", "aedat4", "evt2", "evt2.1", "evt3", "dat", "es", "csv")
+WRITE_FORMATS = ("h5", "npz", "aedat4", "evt2", "evt3", "dat", "es", "csv")
+FORMAT_SUFFIX = {"h5": ".h5", "npz": ".npz", "aedat4": ".aedat4", "evt2": ".raw", "evt3": ".raw",
+                 "dat": ".dat", "es": ".es", "csv": ".csv"}
+CHUNK = 1_000_000  # events per chunk of iter_events: 16 MB
+
+# Prophesee HAL plugin -> sensor (width, height), for headers without a geometry line.
+# Gen3/Gen3.1: VGA (PPS3MVCD); Gen4/Gen4.1 and IMX636: HD; GenX320: 320x320.
+PROPHESEE_PLUGINS = {
+    "hal_plugin_gen3_fx3": (640, 480),
+    "hal_plugin_gen31_fx3": (640, 480),
+    "hal_plugin_gen31_evk2": (640, 480),
+    "hal_plugin_gen31_evk3": (640, 480),
+    "hal_plugin_gen4_fx3": (1280, 720),
+    "hal_plugin_gen41_evk2": (1280, 720),
+    "hal_plugin_gen41_evk3": (1280, 720),
+    "hal_plugin_imx636_evk3": (1280, 720),
+    "hal_plugin_imx636_evk4": (1280, 720),
+    "hal_plugin_genx320_evk3": (320, 320),
+}
+_NO_SIZE = (65535, 65535)  # given to faery where the file states no size: we check coordinates ourselves
+
+
+# --- formats and headers -------------------------------------------------------------------------
+
+
+def file_format(path):
+    """The format of `path` from its suffix ('.raw': 'evt2' / 'evt2.1' / 'evt3' from the header)."""
+    path = Path(path)
+    kind = SUFFIX_FORMAT.get(path.suffix.lower())
+    if kind is None:
+        raise PedsnnError(f"{path}: unknown event file suffix {path.suffix!r} "
+                          f"(expected one of {', '.join(sorted(SUFFIX_FORMAT))})")
+    if kind != "evt":
+        return kind
+    version = prophesee_header(path).get("evt", "")
+    fmt = {"2.0": "evt2", "2": "evt2", "2.1": "evt2.1", "3.0": "evt3", "3": "evt3"}.get(version)
+    if fmt is None:
+        fmt = _evt_from_format_line(prophesee_header(path).get("format", ""))
+    if fmt is None:
+        raise PedsnnError(f"{path}: the header names no EVT version ('% evt 2.0' / '% evt 3.0')")
+    return fmt
+
+
+def _evt_from_format_line(text):
+    m = re.match(r"\s*(EVT2|EVT21|EVT3)\b", text, re.I)
+    return {"evt2": "evt2", "evt21": "evt2.1", "evt3": "evt3"}[m.group(1).lower()] if m else None
+
+
+def prophesee_header(path):
+    """The '% key value' lines at the top of a Prophesee .raw/.dat file, as {key: value}."""
+    out = {}
+    with open(path, "rb") as f:
+        for _ in range(1000):  # a header has some tens of lines; binary data follows
+            line = f.readline(4096)
+            if not line.startswith(b"%"):
+                break
+            text = line[1:].decode("latin-1").strip()
+            if text == "end":
+                break
+            key, _, value = text.partition(" ")
+            out.setdefault(key, value.strip())
+    return out
+
+
+def _header_size(header):
+    """Geometry stated in a Prophesee header, or None."""
+    if "geometry" in header:
+        m = re.fullmatch(r"(\d+)\s*x\s*(\d+)", header["geometry"])
+        if m:
+            return int(m.group(1)), int(m.group(2))
+    fmt = header.get("format", "")
+    w, h = re.search(r"width=(\d+)", fmt), re.search(r"height=(\d+)", fmt)
+    if w and h:
+        return int(w.group(1)), int(h.group(1))
+    if "Width" in header and "Height" in header and header["Width"].isdigit() and header["Height"].isdigit():
+        return int(header["Width"]), int(header["Height"])
+    return None
+
+
+def _csv_header(path):
+    """(has_header, geometry from faery's 't,x@W,y@H,on' header or None)."""
+    with open(path, "rb") as f:
+        first = f.readline(4096).decode("latin-1").strip()
+    fields = first.split(",")
+    has_header = bool(first) and not fields[0].strip().isdigit()
+    m = re.search(r"x@(\d+)", first), re.search(r"y@(\d+)", first)
+    return has_header, (int(m[0].group(1)), int(m[1].group(1))) if has_header and all(m) else None
+
+
+def parse_size(text, what="--sensor-size"):
+    """'640x480' or (640, 480) -> (640, 480)."""
+    if isinstance(text, (tuple, list)):
+        w, h = (int(v) for v in text)
+    else:
+        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+        if not m:
+            raise PedsnnError(f"{what}: expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}")
+        w, h = int(m.group(1)), int(m.group(2))
+    if not (1 <= w <= 65535 and 1 <= h <= 65535):
+        raise PedsnnError(f"{what}: width and height must lie in 1..65535, got {w}x{h}")
+    return w, h
+
+
+def _faery_error(path, e):
+    return PedsnnError(f"{path}: cannot decode the event file ({str(e).splitlines()[0] if str(e) else type(e).__name__})")
+
+
+def stated_size(path):
+    """The geometry the file itself states, or None; and for Prophesee files the plugin's sensor.
+
+    Returns (size or None, how) with how in 'file', 'plugin', None.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PedsnnError(f"{path}: no such event file")
+    fmt = file_format(path)
+    if fmt == "h5":
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as f:
+                attrs = dict(f.attrs)
+        except OSError as e:
+            raise PedsnnError(f"{path}: not a readable HDF5 file ({e})") from None
+        if "width" in attrs and "height" in attrs:
+            return (int(attrs["width"]), int(attrs["height"])), "file"
+        return None, None
+    if fmt == "npz":
+        return None, None
+    if fmt == "csv":
+        return _csv_header(path)[1], "file"
+    if fmt in ("aedat4", "es"):
+        try:
+            return tuple(_decoder(path, fmt, _NO_SIZE).dimensions()), "file"
+        except PedsnnError:
+            raise
+        except Exception as e:
+            raise _faery_error(path, e) from None
+    header = prophesee_header(path)
+    size = _header_size(header)
+    if size is not None:
+        return size, "file"
+    plugin = header.get("plugin_name")
+    if plugin in PROPHESEE_PLUGINS:
+        return PROPHESEE_PLUGINS[plugin], "plugin"
+    return None, None
+
+
+def sensor_size(path, override=None):
+    """(width, height) of the recording in `path`, by the rules of the module docstring."""
+    return _sensor_size(path, override)
+
+
+def _sensor_size(path, override):
+    path = Path(path)
+    size, how = stated_size(path)
+    if override is not None:
+        override = parse_size(override)
+        if how == "file" and size is not None and override != tuple(size):
+            raise PedsnnError(f"{path}: the file states a {size[0]}x{size[1]} sensor, --sensor-size says "
+                              f"{override[0]}x{override[1]}; drop --sensor-size (or crop with --crop)")
+        return override
+    if size is not None:
+        return tuple(size)
+    w = h = 0
+    for chunk in _iter_raw(path, file_format(path), _NO_SIZE):
+        if len(chunk):
+            w, h = max(w, int(chunk["x"].max()) + 1), max(h, int(chunk["y"].max()) + 1)
+    if w == 0:
+        raise PedsnnError(f"{path}: no events and no sensor size in the file; pass --sensor-size WxH")
+    warnings.warn(f"{path}: the file states no sensor size; using the bounding box of its events, "
+                  f"{w}x{h} (pass --sensor-size WxH to set it)", stacklevel=2)
+    return w, h
+
+
+# --- reading -------------------------------------------------------------------------------------
+
+
+def _decoder(path, fmt, size):
+    from faery.file_decoder import CsvProperties, Decoder
+
+    if fmt == "csv":
+        props = CsvProperties.default()
+        props.has_header = _csv_header(path)[0]
+        return Decoder(path, dimensions_fallback=size, csv_properties=props, file_type="csv")
+    file_type = {"aedat4": "aedat", "evt2": "evt", "evt2.1": "evt", "evt3": "evt"}.get(fmt, fmt)
+    version = fmt if file_type == "evt" else None
+    return Decoder(path, dimensions_fallback=size, version_fallback=version, file_type=file_type)
+
+
+def _iter_raw(path, fmt, size):
+    """Chunks of EVENT_DTYPE as the library yields them (no geometry check)."""
+    from . import io
+
+    if fmt in ("h5", "npz"):
+        events = io.read_h5(path) if fmt == "h5" else io.read_npz(path)
+        for lo in range(0, len(events), CHUNK):
+            yield events[lo:lo + CHUNK]
+        return
+    try:
+        for packet in _decoder(path, fmt, size):
+            ev = np.empty(len(packet), EVENT_DTYPE)
+            ev["t"] = packet["t"] / 1e6
+            ev["x"], ev["y"] = packet["x"], packet["y"]
+            on = packet["payload"] if "payload" in packet.dtype.names else packet["on"]
+            ev["p"] = np.where(on.astype(bool), 1, -1)
+            yield ev
+    except PedsnnError:
+        raise
+    except Exception as e:  # faery reports bad files as RuntimeError / OSError / its own types
+        raise _faery_error(path, e) from None
+
+
+def iter_events(path, chunk=CHUNK, sensor_size=None):
+    """Yield the events of `path` in chunks of about `chunk` events (EVENT_DTYPE), checked against
+    the sensor geometry (`sensor_size` is the override of the module docstring's rules)."""
+    path = Path(path)
+    width, height = _sensor_size(path, sensor_size)
+    fmt = file_format(path)
+    n = 0
+    buffer, buffered = [], 0
+    for ev in _iter_raw(path, fmt, _NO_SIZE):
+        bad = (ev["x"] >= width) | (ev["y"] >= height)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise PedsnnError(f"{path}: event {n + k} (t={ev['t'][k]:.6f} s, x={ev['x'][k]}, y={ev['y'][k]}) "
+                              f"lies outside the {width}x{height} sensor; pass the right --sensor-size WxH")
+        n += len(ev)
+        buffer.append(ev)
+        buffered += len(ev)
+        if buffered >= chunk:
+            out = np.concatenate(buffer)
+            for lo in range(0, len(out) - len(out) % chunk, chunk):
+                yield out[lo:lo + chunk]
+            rest = out[len(out) - len(out) % chunk:]
+            buffer, buffered = ([rest], len(rest)) if len(rest) else ([], 0)
+    if buffered:
+        yield np.concatenate(buffer)
+
+
+def read_events(path, sensor_size=None):
+    """All events of `path` (EVENT_DTYPE), checked against its geometry."""
+    chunks = list(iter_events(path, sensor_size=sensor_size))
+    return np.concatenate(chunks) if chunks else empty_events()
+
+
+# --- writing -------------------------------------------------------------------------------------
+
+
+def write_events(path, events, fmt=None, width=None, height=None):
+    """Write `events` (EVENT_DTYPE) to `path` in `fmt` (default: from the suffix), atomically."""
+    with EventFileWriter(path, fmt, width, height) as w:
+        w.add(events)
+
+
+class EventFileWriter:
+    """A growing event file: `add(events)` chunk by chunk, then `close()` (or use `with`).
+
+    Written under a temporary name beside `path` and renamed by `close()`; on an error (or `abort()`)
+    the temporary is removed. Events must come in time order (t non-decreasing across all chunks);
+    t is rounded to whole µs. NPZ cannot grow, so an NPZ writer holds its events until `close()`.
+    """
+
+    def __init__(self, path, fmt=None, width=None, height=None):
+        self.path = Path(path)
+        self.fmt = fmt or _format_for_writing(self.path)
+        if self.fmt not in WRITE_FORMATS:
+            raise PedsnnError(f"{self.path}: cannot write event format {self.fmt!r} "
+                              f"(writable: {', '.join(WRITE_FORMATS)})")
+        if width is None or height is None:
+            raise PedsnnError(f"{self.path}: the sensor width and height are needed to write events")
+        self.width, self.height = parse_size((width, height), f"{self.path}: sensor size")
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.n_events, self.t_last_us = 0, -1
+        self.buffer, self.encoder, self.started = [], None, False
+        if self.fmt not in ("h5", "npz"):
+            self.encoder = _encoder(self.tmp, self.fmt, self.width, self.height).__enter__()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+    def add(self, events):
+        from . import io
+
+        t_us = self._check(events)
+        if not len(events):
+            return
+        self.n_events += len(events)
+        if self.fmt == "npz":
+            self.buffer.append(np.asarray(events)[["t", "x", "y", "p"]].astype(EVENT_DTYPE))
+        elif self.fmt == "h5":
+            if self.started:
+                io.append_h5(self.tmp, events)
+            else:
+                io.write_h5(self.tmp, events, attrs={"width": self.width, "height": self.height})
+                self.started = True
+        else:
+            packet = np.empty(len(events), _faery_dtype(self.fmt))
+            packet["t"], packet["x"], packet["y"] = t_us, events["x"], events["y"]
+            packet["payload" if self.fmt == "dat" else "on"] = np.asarray(events["p"]) > 0
+            try:
+                if self.fmt == "es":  # faery's ES convention: y counted from the bottom row
+                    packet["y"] = self.height - 1 - packet["y"]
+                    self.encoder.write(packet)
+                elif self.fmt in ("evt2", "evt3"):
+                    self.encoder.write({"events": packet})
+                else:
+                    self.encoder.write(0, packet) if self.fmt == "aedat4" else self.encoder.write(packet)
+            except Exception as e:
+                self.abort()
+                raise PedsnnError(f"{self.path}: cannot encode events ({e})") from None
+
+    def _check(self, events):
+        names = getattr(getattr(events, "dtype", None), "names", None) or ()
+        if not {"t", "x", "y", "p"} <= set(names) or np.ndim(events) != 1:
+            self.abort()
+            raise PedsnnError(f"{self.path}: events to write must be a 1-D structured array with fields "
+                              f"t, x, y, p (pedsnn.events.EVENT_DTYPE)")
+        t = np.asarray(events["t"], np.float64)
+        problem = None
+        if len(t):
+            t_us = np.rint(t * 1e6)
+            x, y, p = (np.asarray(events[k]) for k in ("x", "y", "p"))
+            # checked here, not left to faery: out-of-order times made its EVT encoder fill a disk
+            if not np.all(np.isfinite(t)) or t.min() < 0:
+                problem = "event times must be finite and >= 0"
+            elif t_us[0] < self.t_last_us or np.any(np.diff(t_us) < 0):
+                k = int(np.flatnonzero(np.diff(np.concatenate([[self.t_last_us], t_us])) < 0)[0])
+                problem = f"event {self.n_events + k} goes back in time; sort events by t first"
+            elif not np.all((p == 1) | (p == -1)):
+                problem = "event polarities must be +1 or -1"
+            elif x.max() >= self.width or y.max() >= self.height:
+                k = int(np.flatnonzero((x >= self.width) | (y >= self.height))[0])
+                problem = (f"event {self.n_events + k} (x={x[k]}, y={y[k]}) lies outside the "
+                           f"{self.width}x{self.height} sensor")
+            if problem:
+                self.abort()
+                raise PedsnnError(f"{self.path}: {problem}")
+            self.t_last_us = t_us[-1]
+            return t_us.astype(np.uint64)
+        return np.empty(0, np.uint64)
+
+    def close(self):
+        """Finish the file and rename it into place; returns the number of events written."""
+        from . import io
+
+        if self.tmp is None:
+            return self.n_events
+        if self.fmt == "npz":
+            io.write_npz(self.tmp, np.concatenate(self.buffer) if self.buffer else empty_events())
+        elif self.fmt == "h5" and not self.started:
+            io.write_h5(self.tmp, empty_events(), attrs={"width": self.width, "height": self.height})
+        elif self.encoder is not None:
+            self.encoder.__exit__(None, None, None)
+            self.encoder = None
+        os.replace(self.tmp, self.path)
+        self.tmp = None
+        return self.n_events
+
+    def abort(self):
+        """Drop the temporary file; `path` is left as it was."""
+        if self.encoder is not None:
+            try:
+                self.encoder.__exit__(None, None, None)
+            except Exception:
+                pass
+            self.encoder = None
+        if self.tmp is not None and self.tmp.exists():
+            self.tmp.unlink()
+        self.tmp = None
+
+
+def _format_for_writing(path):
+    kind = SUFFIX_FORMAT.get(path.suffix.lower())
+    if kind is None:
+        raise PedsnnError(f"{path}: unknown event file suffix {path.suffix!r}; name the format")
+    return "evt3" if kind == "evt" else kind
+
+
+def _faery_dtype(fmt):
+    if fmt == "dat":
+        return np.dtype([("t", "=u8"), ("x", "=u2"), ("y", "=u2"), ("payload", "u1")])
+    return np.dtype([("t", "=u8"), ("x", "=u2"), ("y", "=u2"), (("p", "on"), "?")])
+
+
+def _encoder(path, fmt, width, height):
+    from faery.extension import aedat, csv, dat, es, evt
+
+    dims = (width, height)
+    if fmt in ("evt2", "evt3"):  # t0 goes into the header, the reader adds it back
+        return evt.Encoder(path, version=fmt, zero_t0=True, dimensions=dims, enforce_monotonic=True)
+    if fmt == "dat":
+        return dat.Encoder(path, version="dat2", event_type="cd", zero_t0=True, dimensions=dims)
+    if fmt == "es":  # ES has no t0 field: keep absolute times
+        return es.Encoder(path, event_type="dvs", zero_t0=False, dimensions=dims)
+    if fmt == "csv":
+        return csv.Encoder(path, separator=ord(","), header=True, dimensions=dims, enforce_monotonic=True)
+    # AEDAT4: one event stream with its size, as DV writes it (faery's events_to_file layout)
+    attr = aedat.DescriptionAttribute
+    info = aedat.DescriptionNode(name="info", path="/mainloop/Recorder/outInfo/0/info/", nodes=[], attributes={
+        "sizeX": attr(attribute_type="int", value=width), "sizeY": attr(attribute_type="int", value=height),
+        "source": attr(attribute_type="string", value="pedsnn")})
+    stream = aedat.DescriptionNode(name="0", path="/mainloop/Recorder/outInfo/0/", nodes=[info], attributes={
+        "compression": attr(attribute_type="string", value=aedat.LZ4_DEFAULT[0].upper()),
+        "originalOutputName": attr(attribute_type="string", value="events"),
+        "typeIdentifier": attr(attribute_type="string", value="EVTS")})
+    out_info = aedat.DescriptionNode(name="outInfo", path="/mainloop/Recorder/outInfo/", attributes={}, nodes=[stream])
+    return aedat.Encoder(path=path, description=[out_info], compression=aedat.LZ4_DEFAULT)
