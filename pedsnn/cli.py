@@ -12,6 +12,7 @@ from .errors import PedsnnError
 
 COMMANDS = {
     "convert": ("pedsnn.convert", "RGB video / frame folder / JAAD root -> DVS events and DVS-PedX frames"),
+    "frames": ("pedsnn.frames", "event-camera recording (.raw, .aedat4, .dat, .es, ...) -> DVS-PedX frames"),
     "synth": ("pedsnn.synth", "write the embedded three-domain demo dataset"),
     "train": ("pedsnn.train", "train the Conv-SNN from a config"),
     "evaluate": ("pedsnn.evaluate", "evaluate a checkpoint on the test splits"),
