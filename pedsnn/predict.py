@@ -5,6 +5,10 @@ SOURCE is one of (detected automatically, or named with --kind):
   already DVS frames; decoded grey and resized to 64x64 with INTER_AREA as in training);
 - events: an event file (`.h5` in v2e's layout, or `.npz`), rendered to SOURCE frames at the
   sensor size (file attributes or --sensor-size) with frame times i / fps (attribute or --fps);
+  or a camera recording (`.raw` EVT2/2.1/3, `.aedat4`, `.dat`, `.es`, `.csv`), rendered by
+  `pedsnn.frames.source_frames`: frame N covers (t0 + (N-1)/fps, t0 + N/fps] from the first event
+  t0, at --fps (default 30: camera files state no frame rate), sensor size by
+  `pedsnn.events.formats.sensor_size`;
 - rgb: an RGB video or a folder of RGB frames, turned into events by the v2e-equivalent emulator
   at half the input size (as `pedsnn convert`), then rendered like an event file.
 
@@ -28,15 +32,17 @@ from .errors import PedsnnError
 
 KINDS = ("auto", "dvs", "events", "rgb")
 EVENT_SUFFIXES = (".h5", ".hdf5", ".npz")
+CAMERA_SUFFIXES = (".raw", ".aedat4", ".dat", ".es", ".csv")
+CAMERA_FPS = 30.0  # frame rate for camera recordings when --fps is not given
 SIZE = 64
 
 
 def add_arguments(p):
     p.add_argument("checkpoint", help="best.pt / last.pt written by pedsnn train")
-    p.add_argument("source", help="DVS-PedX sequence folder, event file (.h5/.npz), RGB video or RGB frame folder")
+    p.add_argument("source", help="DVS-PedX sequence folder, event file (.h5/.npz/.raw/.aedat4/.dat/.es/.csv), RGB video or RGB frame folder")
     p.add_argument("--stream", action="store_true", help="one frame at a time, printing per-frame latency")
     p.add_argument("--kind", choices=KINDS, default="auto", help="what SOURCE is (default: detect)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate (event files without one, RGB frame folders)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate (event files without one, camera recordings: default 30, RGB frame folders)")
     p.add_argument("--sensor-size", default=None, metavar="WxH", help="event file sensor size (default: from the file)")
     p.add_argument("--seed", type=int, default=0, help="emulator seed for RGB sources")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many DVS frames")
@@ -169,7 +175,7 @@ def open_sequences(source, kind="auto", fps=None, sensor_size=None, seed=0):
 
 def detect_kind(path):
     if path.is_file():
-        return "events" if path.suffix.lower() in EVENT_SUFFIXES else "rgb"
+        return "events" if path.suffix.lower() in EVENT_SUFFIXES + CAMERA_SUFFIXES else "rgb"
     from .data.dvspedx import parse_frame_name
 
     names = [p.name for p in path.rglob("*") if p.is_file() and parse_frame_name(p.name) is not None]
@@ -236,8 +242,14 @@ def event_file_frames(path, fps=None, sensor_size=None):
     from .events import io, render
 
     suffix = path.suffix.lower()
+    if suffix in CAMERA_SUFFIXES:
+        from .frames import source_frames
+
+        for n, frame in source_frames(path, fps or CAMERA_FPS, sensor_size):
+            yield n, None, _resize(frame)
+        return
     if suffix not in EVENT_SUFFIXES:
-        raise PedsnnError(f"{path}: not an event file (expected {', '.join(EVENT_SUFFIXES)})")
+        raise PedsnnError(f"{path}: not an event file (expected {', '.join(EVENT_SUFFIXES + CAMERA_SUFFIXES)})")
     events = io.read_npz(path) if suffix == ".npz" else io.read_h5(path)
     attrs = _h5_attrs(path) if suffix != ".npz" else {}
     fps = fps or attrs.get("fps")
