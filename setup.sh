@@ -7,4 +7,7 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
-.venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" -e ".[test]"
+# camera files (faery, LGPL-3.0) and the Tonic cross-check (a test dependency only); the torch pin
+# in the same command keeps pip from pulling another torch
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" faery==0.7.1 tonic==1.7.0
