@@ -128,6 +128,9 @@ def test_user_csv_without_header(tmp_path):
     ev = formats.read_events(path, sensor_size="8x8")
     assert ev["t"].tolist() == [10e-6, 20e-6, 20e-6]
     assert ev["x"].tolist() == [1, 3, 5] and ev["p"].tolist() == [1, -1, 1]
+    path.write_text("t,x,y,p\n10,1,2,1\n20,3,4,0\n20,5,6,1\n")  # a plain header line
+    assert np.array_equal(formats.read_events(path, sensor_size="8x8"), ev)
+    assert formats.stated_size(path) == (None, None)
 
 
 def test_bad_files_are_one_line_errors(tmp_path):

@@ -15,18 +15,22 @@ Formats (the name is the suffix, except `.raw`, whose EVT version comes from its
 The camera formats are decoded and encoded by faery (LGPL-3.0, `pip install faery`), imported
 only here, inside the functions that use it.
 
-Time origin: `t` keeps the camera's absolute time (seconds, float64, = the file's microseconds
-/ 1e6; exact, since any µs count below 2^53 is held exactly), not time since the first event.
-Frame builders (`pedsnn frames`, `pedsnn predict` on a camera file) start their intervals at the
-first event. Writers round t to the nearest µs, so write -> read is bit-exact in µs, x, y and p.
+Time origin: `t` keeps the camera's absolute time in seconds (float64, the file's µs / 1e6;
+`rint(t * 1e6)` gives the µs back exactly), not time since the first event. Frame builders
+(`pedsnn frames`, `pedsnn predict` on a camera file) start their intervals at the first event and
+bin in whole µs: `render`'s boundary allowance for the emulator's float32 sub-step times
+(`interval_index`) grows with |t| and is tens of µs at camera times of hundreds of seconds, so
+render absolute camera times only after subtracting an origin. Writers round t to the nearest
+µs, so write -> read is bit-exact in µs, x, y and p.
 
-Sensor geometry (`sensor_size`): the file's own, where it states one (AEDAT4, ES, pedsnn HDF5,
-an EVT/DAT header with a geometry line, faery's CSV header); else the sensor of the Prophesee
-header's `plugin_name` (`PROPHESEE_PLUGINS`; faery's 1280x720 default is never taken); else the
-caller's override (`--sensor-size WxH`); else the bounding box of the coordinates, with a warning.
-An explicit override beats the plugin table (a guess from the camera model) but not a geometry
-the file states: a different one is an error. An event outside the geometry is a PedsnnError
-naming the file and the event.
+Sensor geometry (`sensor_size`), first that applies:
+1. the geometry the file states (AEDAT4, ES, pedsnn HDF5 attributes, an EVT/DAT header with a
+   geometry line, faery's CSV header `t,x@W,y@H,on`); an override that differs is an error;
+2. the caller's override (`--sensor-size WxH`);
+3. for a Prophesee header, the sensor of its `plugin_name` (`PROPHESEE_PLUGINS`) or
+   `sensor_generation`, never faery's 1280x720 default (an explicit override beats this guess);
+4. the bounding box of the coordinates, with a warning.
+An event outside the geometry is a PedsnnError naming the file and the event.
 """
 
 import os
@@ -61,6 +65,7 @@ PROPHESEE_PLUGINS = {
     "hal_plugin_imx636_evk4": (1280, 720),
     "hal_plugin_genx320_evk3": (320, 320),
 }
+SENSOR_GENERATIONS = {"3.0": (640, 480), "3.1": (640, 480), "4.0": (1280, 720), "4.1": (1280, 720)}
 _NO_SIZE = (65535, 65535)  # given to faery where the file states no size: we check coordinates ourselves
 
 
@@ -172,7 +177,8 @@ def stated_size(path):
     if fmt == "npz":
         return None, None
     if fmt == "csv":
-        return _csv_header(path)[1], "file"
+        size = _csv_header(path)[1]
+        return size, "file" if size else None
     if fmt in ("aedat4", "es"):
         try:
             return tuple(_decoder(path, fmt, _NO_SIZE).dimensions()), "file"
@@ -187,6 +193,8 @@ def stated_size(path):
     plugin = header.get("plugin_name")
     if plugin in PROPHESEE_PLUGINS:
         return PROPHESEE_PLUGINS[plugin], "plugin"
+    if header.get("sensor_generation") in SENSOR_GENERATIONS:  # newer Metavision headers
+        return SENSOR_GENERATIONS[header["sensor_generation"]], "plugin"
     return None, None
 
 
@@ -356,8 +364,10 @@ class EventFileWriter:
                     self.encoder.write(packet)
                 elif self.fmt in ("evt2", "evt3"):
                     self.encoder.write({"events": packet})
+                elif self.fmt == "aedat4":
+                    self.encoder.write(0, packet)  # stream 0, the one _encoder describes
                 else:
-                    self.encoder.write(0, packet) if self.fmt == "aedat4" else self.encoder.write(packet)
+                    self.encoder.write(packet)
             except Exception as e:
                 self.abort()
                 raise PedsnnError(f"{self.path}: cannot encode events ({e})") from None
