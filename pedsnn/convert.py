@@ -2,7 +2,8 @@
 
 This module is the command: it turns the input into one job per sequence, decides which are done,
 and runs the others in worker processes. What a job computes is `pedsnn.events.convert`
-(`convert_sequence`): per sequence, `OUT/<name>/` holds `events.h5` (v2e layout), one SOURCE frame
+(`convert_sequence`): per sequence, `OUT/<name>/` holds `events.h5` (v2e layout; or with
+`--events-format aedat4|evt3|npz` events.aedat4 / events.raw / events.npz), one SOURCE frame
 per inter-frame interval named `{N}-{Y}.png` (labelled) or `{N}.png`, and `manifest.json`. A re-run
 skips finished sequences (a killed conversion resumes) and refuses one made with other parameters
 unless `--overwrite`.
@@ -30,7 +31,7 @@ from tqdm import tqdm
 
 from .data import jaad
 from .errors import PedsnnError
-from .events.convert import ConvertParams, convert_sequence, parse_size, read_manifest
+from .events.convert import EVENTS_FORMATS, ConvertParams, convert_sequence, parse_size, read_manifest
 from .events.emulate import MODELS, EmulatorParams
 from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
 
@@ -164,7 +165,8 @@ def plan_jobs(args):
     emulator = emulator_params(args)
     jobs = []
     for name, src, labels, labels_info in entries:
-        params = ConvertParams(src.fps, size, emulator, sequence_seed(args.seed, name), empty_filter, args.keep_rgb)
+        params = ConvertParams(src.fps, size, emulator, sequence_seed(args.seed, name), empty_filter, args.keep_rgb,
+                               args.events_format)
         params = params.for_input(src.width, src.height)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
         jobs.append(dict(name=name, source=src, labels=labels, labels_info=labels_info, params=params,
@@ -298,6 +300,9 @@ def add_arguments(p):
     p.add_argument("--empty-filter", action=argparse.BooleanOptionalAction, default=None,
                    help="drop near-empty DVS frames (docs/emulator.md#empty-frame-filter); default: on for a JAAD "
                         "root (the paper's pipeline), off for other inputs")
+    p.add_argument("--events-format", choices=EVENTS_FORMATS, default="h5",
+                   help="the event file: h5 (default: v2e's layout, events.h5), aedat4 (iniVation DV), evt3 "
+                        "(Prophesee Metavision, events.raw) or npz")
     p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PedsnnError
+from .events.convert import parse_size
 
 FORMAT = "pedsnn-frames-1"
 MANIFEST = "manifest.json"
@@ -44,7 +45,7 @@ def parse_crop(text, width, height):
 def source_frames(path, fps, sensor_size=None, crop=None, stats=None, chunk=None):
     """Yield (N, uint8 [h, w] SOURCE frame) for N = 1, 2, ... over the recording in `path`.
 
-    `crop`: (x, y, w, h) or 'X,Y,W,H'; `stats`: a dict that gets the time origin, the geometry
+    `sensor_size`: (width, height) where the file states none; `crop`: (x, y, w, h) or 'X,Y,W,H'; `stats`: a dict that gets the time origin, the geometry
     and the event counts (filled as the frames go); `chunk`: events read at a time.
     """
     from .events import formats, render
@@ -193,7 +194,8 @@ def main(args):
         from .convert import read_labels_csv
 
         labels = read_labels_csv(args.labels)
-    m = make_sequence(args.events, out, args.fps, args.sensor_size, args.crop, args.empty_filter, labels)
+    size = parse_size(args.sensor_size, "--sensor-size") if args.sensor_size else None
+    m = make_sequence(args.events, out, args.fps, size, args.crop, args.empty_filter, labels)
     c = m["counts"]
     print(f"{args.events}: {c['events']} events -> {c['dvs_frames']} DVS frames "
           f"({c['empty_removed']} empty removed) at {args.fps:g} fps, "

@@ -64,7 +64,8 @@ def main(args):
         raise PedsnnError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
     model, cfg = load_model(args.checkpoint, args.device)
-    sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=args.sensor_size, seed=args.seed)
+    size = parse_size(args.sensor_size, "--sensor-size") if args.sensor_size else None
+    sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=size, seed=args.seed)
     header = ["sequence", "frame", "label", "p_crossing"] + (["latency_ms", "total_ms"] if args.stream else [])
     try:
         rows = print_rows(model, sequences, cfg.T, args, header)
@@ -213,7 +214,8 @@ def _h5_attrs(path):
 
 
 def event_file_frames(path, fps=None, sensor_size=None):
-    """DVS frames of an event file: SOURCE rendering per interval (t_{i-1}, t_i], t_i = i / fps."""
+    """DVS frames of an event file: SOURCE rendering per interval (t_{i-1}, t_i], t_i = i / fps.
+    `sensor_size`: (width, height) or None (from the file)."""
     suffix = path.suffix.lower()
     if suffix in CAMERA_SUFFIXES:
         from .frames import source_frames
@@ -230,7 +232,7 @@ def event_file_frames(path, fps=None, sensor_size=None):
         raise PedsnnError(f"{path}: the event file does not state its frame rate; pass --fps")
     fps = float(fps)
     if sensor_size:
-        width, height = parse_size(sensor_size, "--sensor-size")
+        width, height = sensor_size
     elif "width" in attrs and "height" in attrs:
         width, height = int(attrs["width"]), int(attrs["height"])
     elif len(events):

@@ -42,7 +42,7 @@ def test_iter_events_streams_fixed_chunks_equal_to_the_whole(recording):
 def test_write_read_round_trip_is_exact_in_microseconds(tmp_path, recording, fmt):
     ev = recording[::5]  # ~104k events: both polarities, many µs with several events
     path = tmp_path / f"ev{formats.FORMAT_SUFFIX[fmt]}"
-    with formats.EventFileWriter(path, fmt, 640, 480) as w:
+    with formats.FormatWriter(path, fmt, 640, 480) as w:
         w.add(ev[:40_000])
         w.add(ev[40_000:40_000])  # an empty chunk is fine
         w.add(ev[40_000:])
@@ -70,7 +70,7 @@ def test_write_events_rounds_emulator_times_to_microseconds(tmp_path):
 def test_writer_rejects_bad_events_and_leaves_no_file(tmp_path, recording):
     ev = recording[:1000].copy()
     with pytest.raises(PedsnnError, match="goes back in time"):
-        with formats.EventFileWriter(tmp_path / "a.raw", "evt3", 640, 480) as w:
+        with formats.FormatWriter(tmp_path / "a.raw", "evt3", 640, 480) as w:
             w.add(ev[500:])
             w.add(ev[:500])
     out = ev.copy()
@@ -78,7 +78,7 @@ def test_writer_rejects_bad_events_and_leaves_no_file(tmp_path, recording):
     with pytest.raises(PedsnnError, match="event 7 .*outside the 640x480"):
         formats.write_events(tmp_path / "b.es", out, width=640, height=480)
     with pytest.raises(PedsnnError, match="cannot write event format 'evt2.1'"):
-        formats.EventFileWriter(tmp_path / "c.raw", "evt2.1", 640, 480)
+        formats.FormatWriter(tmp_path / "c.raw", "evt2.1", 640, 480)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -91,13 +91,13 @@ def test_event_outside_the_geometry_names_file_and_event(tmp_path):
         formats.read_events(tmp_path / "e.h5")
     # an override that contradicts the file's own geometry is refused
     with pytest.raises(PedsnnError, match="states a 64x48 sensor"):
-        formats.sensor_size(tmp_path / "e.h5", "128x96")
+        formats.sensor_size(tmp_path / "e.h5", (128, 96))
 
 
 def test_override_beats_the_plugin_guess_and_is_checked(recording):
-    assert formats.sensor_size(RAW, "1280x720") == (1280, 720)
+    assert formats.sensor_size(RAW, (1280, 720)) == (1280, 720)
     with pytest.raises(PedsnnError, match=r"evt2_prophesee\.raw: event \d+ .*outside the 320x240 sensor"):
-        formats.read_events(RAW, sensor_size="320x240")
+        formats.read_events(RAW, sensor_size=(320, 240))
 
 
 def test_no_geometry_anywhere_falls_back_to_the_bounding_box_with_a_warning(tmp_path):
@@ -106,7 +106,7 @@ def test_no_geometry_anywhere_falls_back_to_the_bounding_box_with_a_warning(tmp_
     io.write_npz(tmp_path / "e.npz", ev)
     with pytest.warns(UserWarning, match="bounding box of its events, 10x20"):
         assert formats.sensor_size(tmp_path / "e.npz") == (10, 20)
-    assert formats.sensor_size(tmp_path / "e.npz", "32x32") == (32, 32)
+    assert formats.sensor_size(tmp_path / "e.npz", (32, 32)) == (32, 32)
 
 
 def test_prophesee_header_without_geometry_or_known_plugin(tmp_path, recording):
@@ -116,20 +116,20 @@ def test_prophesee_header_without_geometry_or_known_plugin(tmp_path, recording):
     path = tmp_path / "other.raw"
     path.write_bytes(b"% plugin_name hal_plugin_unknown\n% evt 2.0\n" + body)
     assert formats.stated_size(path) == (None, None)
-    assert formats.sensor_size(path, "640x480") == (640, 480)
+    assert formats.sensor_size(path, (640, 480)) == (640, 480)
     with pytest.warns(UserWarning, match="640x480"):
         assert formats.sensor_size(path) == (640, 480)
-    assert np.array_equal(formats.read_events(path, sensor_size="640x480"), recording)
+    assert np.array_equal(formats.read_events(path, sensor_size=(640, 480)), recording)
 
 
 def test_user_csv_without_header(tmp_path):
     path = tmp_path / "ev.csv"
     path.write_text("10,1,2,1\n20,3,4,0\n20,5,6,1\n")
-    ev = formats.read_events(path, sensor_size="8x8")
+    ev = formats.read_events(path, sensor_size=(8, 8))
     assert ev["t"].tolist() == [10e-6, 20e-6, 20e-6]
     assert ev["x"].tolist() == [1, 3, 5] and ev["p"].tolist() == [1, -1, 1]
     path.write_text("t,x,y,p\n10,1,2,1\n20,3,4,0\n20,5,6,1\n")  # a plain header line
-    assert np.array_equal(formats.read_events(path, sensor_size="8x8"), ev)
+    assert np.array_equal(formats.read_events(path, sensor_size=(8, 8)), ev)
     assert formats.stated_size(path) == (None, None)
 
 

@@ -30,12 +30,13 @@ def recording():
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     torch.manual_seed(0)
-    m = ConvSNN()
+    m = ConvSNN(backend="torch")  # the torch path: no C++ build in this test
     with torch.no_grad():
         for bn in (m.bn1, m.bn2, m.bn3, m.bn_fc):
             bn.running_var.fill_(0.05)  # a model that spikes on sparse DVS input
     path = tmp_path_factory.mktemp("ckpt") / "best.pt"
-    torch.save({"model": m.state_dict(), "config": dataclasses.asdict(config.Config()), "epoch": 3}, path)
+    cfg = dataclasses.replace(config.Config(), backend="torch")
+    torch.save({"model": m.state_dict(), "config": dataclasses.asdict(cfg), "epoch": 3}, path)
     return path
 
 
@@ -115,7 +116,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys):
     ev["t"], ev["x"], ev["y"], ev["p"] = [0.2, 0.1, 0.3], 1, 1, 1
     io.write_npz(tmp_path / "e.npz", ev)
     with pytest.raises(PedsnnError, match="event 1 goes back in time"):
-        list(source_frames(tmp_path / "e.npz", 30, sensor_size="8x8"))
+        list(source_frames(tmp_path / "e.npz", 30, sensor_size=(8, 8)))
 
 
 def run_predict(args, capsys):

@@ -4,7 +4,9 @@
 emulator parameters, seed, empty-frame filter, RGB kept); `emulate_frames` runs the emulator over
 frames and renders each inter-frame interval; `convert_sequence` writes one sequence folder:
 
-    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), streamed while it grows
+    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), streamed while it grows; with
+                              events_format aedat4 / evt3 / npz: events.aedat4 / events.raw /
+                              events.npz instead (pedsnn.events.formats), for DV and Metavision
     OUT/<name>/{N}-{Y}.png    one SOURCE frame per interval (t_{N-1}, t_N] ({N}.png unlabelled)
     OUT/<name>/manifest.json  the parameters, the emulator version and counts
     OUT/<name>/rgb/           the resized RGB frames, with keep_rgb
@@ -27,7 +29,7 @@ import numpy as np
 from .. import __version__
 from ..atomic import atomic_path
 from ..errors import PedsnnError
-from . import emulate
+from . import emulate, formats
 from .emulate import EmulatorParams, EventEmulator, empty_events, preprocess
 from .io import append_h5, write_h5
 from .render import is_empty_frame, to_source_frames
@@ -35,6 +37,12 @@ from .sources import check_fps
 
 MANIFEST = "manifest.json"
 FORMAT = "pedsnn-convert/1"
+EVENTS_FORMATS = ("h5", "aedat4", "evt3", "npz")  # the event file a sequence folder gets
+
+
+def events_file_name(events_format):
+    """'events.h5', 'events.aedat4', 'events.raw' (EVT3) or 'events.npz'."""
+    return "events" + formats.FORMAT_SUFFIX[events_format]
 
 
 def default_size(width, height):
@@ -53,7 +61,8 @@ def parse_size(text, what="--size"):
 @dataclasses.dataclass(frozen=True)
 class ConvertParams:
     """What decides a converted sequence. `size`: (W, H) of the emulation and the DVS frames,
-    None for half the input; `seed`: the emulator's (None: fresh randomness)."""
+    None for half the input; `seed`: the emulator's (None: fresh randomness); `events_format`:
+    the event file written (EVENTS_FORMATS)."""
 
     fps: float
     size: tuple | None = None
@@ -61,6 +70,9 @@ class ConvertParams:
     seed: int | None = None
     empty_filter: bool = False
     keep_rgb: bool = False
+    # part of record() like keep_rgb: it does not change the events or frames, but it changes the
+    # folder's files, so a finished folder in another format is not what the re-run asked for
+    events_format: str = "h5"
 
     def __post_init__(self):
         object.__setattr__(self, "fps", check_fps(self.fps, "fps"))
@@ -69,6 +81,8 @@ class ConvertParams:
             if w < 1 or h < 1:
                 raise PedsnnError(f"size: must be positive, got {w}x{h}")
             object.__setattr__(self, "size", (w, h))
+        if self.events_format not in EVENTS_FORMATS:
+            raise PedsnnError(f"events_format: must be one of {', '.join(EVENTS_FORMATS)}, got {self.events_format!r}")
         if not isinstance(self.emulator, EmulatorParams):
             object.__setattr__(self, "emulator", EmulatorParams(**dict(self.emulator)))
 
@@ -162,14 +176,17 @@ def _as_bgr(frame, what, i):
 
 
 class EventWriter:
-    """`events.h5` written while it grows, so a long 960x540 clip (~10^5 events per frame) never
-    holds all its events in memory: the first block goes through `io.write_h5` (v2e's layout with
-    resizable datasets), later blocks are appended to the same datasets in the same row format."""
+    """The sequence's event file, written while it grows, so a long 960x540 clip (~10^5 events per
+    frame) never holds all its events in memory. h5: the first block goes through `io.write_h5`
+    (v2e's layout with resizable datasets), later blocks are appended to the same datasets in the
+    same row format. Other formats (`fmt`) go to `formats.FormatWriter` (aedat4 and evt3 streamed
+    by faery; npz held until `close`, as NPZ cannot grow); these need `attrs` width and height."""
 
-    def __init__(self, path, attrs=None, block_events=2_000_000):
+    def __init__(self, path, attrs=None, block_events=2_000_000, fmt="h5"):
         self.path, self.attrs, self.block_events = Path(path), attrs, block_events
         self.buffer, self.n_buffered, self.started = [], 0, False
         self.n_events = self.n_on = 0
+        self.file = None if fmt == "h5" else formats.FormatWriter(path, fmt, attrs["width"], attrs["height"])
 
     def add(self, events):
         if len(events):
@@ -183,14 +200,20 @@ class EventWriter:
     def _flush(self, frame_idx=None):
         events = np.concatenate(self.buffer) if self.buffer else empty_events()
         self.buffer, self.n_buffered = [], 0
-        if self.started:
+        if self.file is not None:
+            self.file.add(events)
+        elif self.started:
             append_h5(self.path, events, frame_idx=frame_idx)
         else:  # the common case: everything in one write_h5
             write_h5(self.path, events, frame_idx=frame_idx, attrs=self.attrs)
             self.started = True
 
     def close(self, frame_idx=None):
-        self._flush(frame_idx)
+        if self.file is None:
+            self._flush(frame_idx)
+        else:
+            self._flush()
+            self.file.close(frame_idx)
 
 
 # ---------------------------------------------------------------- one sequence folder
@@ -219,7 +242,8 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                 size = step.size
                 attrs = {"fps": params.fps, "width": W, "height": H, "seed": params.seed,
                          "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
-                writer = EventWriter(tmp / "events.h5", attrs=attrs)
+                writer = EventWriter(tmp / events_file_name(params.events_format), attrs=attrs,
+                                     fmt=params.events_format)
             n_read += 1
             if params.keep_rgb:
                 cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
@@ -256,6 +280,7 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
             "name": out_dir.name,
             "input": input_info or {},
             "params": record,
+            "events_file": events_file_name(params.events_format),
             "emulator": {"class": "pedsnn.events.emulate.EventEmulator", "version": emulate.__version__},
             "pedsnn_version": __version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

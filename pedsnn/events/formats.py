@@ -26,7 +26,7 @@ render absolute camera times only after subtracting an origin. Writers round t t
 Sensor geometry (`sensor_size`), first that applies:
 1. the geometry the file states (AEDAT4, ES, pedsnn HDF5 attributes, an EVT/DAT header with a
    geometry line, faery's CSV header `t,x@W,y@H,on`); an override that differs is an error;
-2. the caller's override (`--sensor-size WxH`);
+2. the caller's override (`--sensor-size WxH`, a (width, height) pair here);
 3. for a Prophesee header, the sensor of its `plugin_name` (`PROPHESEE_PLUGINS`) or
    `sensor_generation`, never faery's 1280x720 default (an explicit override beats this guess);
 4. the bounding box of the coordinates, with a warning.
@@ -136,15 +136,13 @@ def _csv_header(path):
     return has_header, (int(m[0].group(1)), int(m[1].group(1))) if has_header and all(m) else None
 
 
-def parse_size(text, what="--sensor-size"):
-    """'640x480' or (640, 480) -> (640, 480)."""
-    if isinstance(text, (tuple, list)):
-        w, h = (int(v) for v in text)
-    else:
-        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
-        if not m:
-            raise PedsnnError(f"{what}: expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}")
-        w, h = int(m.group(1)), int(m.group(2))
+def check_size(size, what="sensor size"):
+    """(width, height) as ints in 1..65535 (event coordinates are uint16). A 'WxH' text is parsed
+    where it is read, with `pedsnn.events.convert.parse_size` (the project's one WxH parser)."""
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise PedsnnError(f"{what}: expected (width, height), got {size!r}") from None
     if not (1 <= w <= 65535 and 1 <= h <= 65535):
         raise PedsnnError(f"{what}: width and height must lie in 1..65535, got {w}x{h}")
     return w, h
@@ -207,7 +205,7 @@ def _sensor_size(path, override):
     path = Path(path)
     size, how = stated_size(path)
     if override is not None:
-        override = parse_size(override)
+        override = check_size(override, "--sensor-size")
         if how == "file" and size is not None and override != tuple(size):
             raise PedsnnError(f"{path}: the file states a {size[0]}x{size[1]} sensor, --sensor-size says "
                               f"{override[0]}x{override[1]}; drop --sensor-size (or crop with --crop)")
@@ -301,12 +299,13 @@ def read_events(path, sensor_size=None):
 
 def write_events(path, events, fmt=None, width=None, height=None):
     """Write `events` (EVENT_DTYPE) to `path` in `fmt` (default: from the suffix), atomically."""
-    with EventFileWriter(path, fmt, width, height) as w:
+    with FormatWriter(path, fmt, width, height) as w:
         w.add(events)
 
 
-class EventFileWriter:
-    """A growing event file: `add(events)` chunk by chunk, then `close()` (or use `with`).
+class FormatWriter:
+    """A growing event file in any of WRITE_FORMATS: `add(events)` chunk by chunk, then `close()`
+    (or use `with`). h5 and npz go through `pedsnn.events.io`, the camera formats through faery.
 
     Written under a temporary name beside `path` and renamed by `close()`; on an error (or `abort()`)
     the temporary is removed. Events must come in time order (t non-decreasing across all chunks);
@@ -321,7 +320,7 @@ class EventFileWriter:
                               f"(writable: {', '.join(WRITE_FORMATS)})")
         if width is None or height is None:
             raise PedsnnError(f"{self.path}: the sensor width and height are needed to write events")
-        self.width, self.height = parse_size((width, height), f"{self.path}: sensor size")
+        self.width, self.height = check_size((width, height), f"{self.path}: sensor size")
         self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.n_events, self.t_last_us = 0, -1
@@ -402,16 +401,20 @@ class EventFileWriter:
             return t_us.astype(np.uint64)
         return np.empty(0, np.uint64)
 
-    def close(self):
-        """Finish the file and rename it into place; returns the number of events written."""
+    def close(self, frame_idx=None):
+        """Finish the file and rename it into place; returns the number of events written.
+        `frame_idx` (v2e's per-frame event offsets) is stored by h5 and npz; the camera formats
+        have no place for it."""
         from . import io
 
         if self.tmp is None:
             return self.n_events
         if self.fmt == "npz":
-            io.write_npz(self.tmp, np.concatenate(self.buffer) if self.buffer else empty_events())
+            io.write_npz(self.tmp, np.concatenate(self.buffer) if self.buffer else empty_events(), frame_idx)
         elif self.fmt == "h5" and not self.started:
-            io.write_h5(self.tmp, empty_events(), attrs={"width": self.width, "height": self.height})
+            io.write_h5(self.tmp, empty_events(), frame_idx, attrs={"width": self.width, "height": self.height})
+        elif self.fmt == "h5" and frame_idx is not None:
+            io.append_h5(self.tmp, empty_events(), frame_idx)
         elif self.encoder is not None:
             self.encoder.__exit__(None, None, None)
             self.encoder = None
