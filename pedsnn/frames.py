@@ -10,9 +10,10 @@ or `{N}-{Y}.png` with `--labels` (a `frame,label` CSV as for `pedsnn convert`), 
 Intervals: t_i = t_0 + i / fps with t_0 the first event's time; frame N covers (t_{N-1}, t_N],
 except that frame 1 also takes the events at t_0 itself ([t_0, t_1]). Events are assigned to
 intervals in whole microseconds (camera time is µs), exactly, also hours into a recording; the
-renderer then gets each frame's events with its number as time. (`render.interval_index` widens
-each boundary to float32(t_i) for the emulator's float32 sub-step times, which at camera times of
-hundreds of seconds would be tens of µs.) The recording is read in chunks, so an hour-long file
+renderer then gets each frame's events with its number as time. (`render.interval_index` counts a
+time equal to float32(t_i) as t_i, for the emulator's float32 sub-steps; a camera event can sit on
+exactly that value, tens of µs after t_i at hundreds of seconds, so absolute camera times in
+seconds are not binned there.) The recording is read in chunks, so an hour-long file
 need not fit in memory; the folder is written under a temporary name and renamed when complete.
 `--crop X,Y,W,H` keeps the events inside the window (coordinates relative to it) before rendering.
 """

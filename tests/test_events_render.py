@@ -54,6 +54,15 @@ def test_float32_rounded_frame_time_stays_in_its_interval():
     assert np.array_equal(k, [0, 1])
 
 
+def test_only_float32_of_the_frame_time_moves_back_at_camera_times():
+    t1 = 913.716224 + 1 / 30  # absolute camera time: float32's spacing here is 61 µs
+    up = float(np.float32(t1))
+    assert up - t1 > 1e-5
+    ft = [t1 - 1 / 30, t1, t1 + 1 / 30]
+    # float32(t1) is the emulator's last sub-step of frame 1; 1 µs after t1 is a camera event of frame 2
+    assert np.array_equal(interval_index(np.array([t1, up, t1 + 1e-6, np.nextafter(up, 0)]), ft), [0, 0, 1, 1])
+
+
 def test_unsorted_events_render_the_same_as_sorted():
     rng = np.random.default_rng(0)
     ev = events([(rng.uniform(0, 0.3), rng.integers(4), rng.integers(3), rng.choice([-1, 1])) for _ in range(200)])

@@ -31,6 +31,7 @@ def test_dtype_is_tonics_and_round_trip_is_exact(recording):
     assert from_tonic(other)["p"].tolist() == [-1, 1] and from_tonic(other).dtype == EVENT_DTYPE
 
 
+@pytest.mark.slow  # ~10.6 s: 96 full-sensor count frames, twice
 def test_tonic_time_slices_count_what_pedsnns_renderer_counts(recording):
     """pedsnn counts (t_{i-1}, t_i]; Tonic slices [start, start + window): on whole µs they agree
     with Tonic's start = t_{i-1} + 1 µs. Both at 1 ms frames over the whole real recording."""
@@ -41,7 +42,7 @@ def test_tonic_time_slices_count_what_pedsnns_renderer_counts(recording):
                                         start_time=a + 1, end_time=a + 1 + n * window)
     tonic_counts = to_frame(tev)
     assert tonic_counts.shape == (n, 2, 480, 640)
-    # the renderer on times relative to t_0 (its float32 boundary allowance is far below 1 µs there)
+    # the renderer on times relative to t_0 (there float32(t_i) lies within ns of t_i, off the µs grid)
     rel = recording.copy()
     rel["t"] = (tev["t"] - a) / 1e6
     ours = render.to_polarity_counts(rel, np.arange(n + 1) * window / 1e6, 640, 480)

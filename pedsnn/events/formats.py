@@ -18,9 +18,10 @@ only here, inside the functions that use it.
 Time origin: `t` keeps the camera's absolute time in seconds (float64, the file's µs / 1e6;
 `rint(t * 1e6)` gives the µs back exactly), not time since the first event. Frame builders
 (`pedsnn frames`, `pedsnn predict` on a camera file) start their intervals at the first event and
-bin in whole µs: `render`'s boundary allowance for the emulator's float32 sub-step times
-(`interval_index`) grows with |t| and is tens of µs at camera times of hundreds of seconds, so
-render absolute camera times only after subtracting an origin. Writers round t to the nearest
+bin in whole µs: `render.interval_index` counts a time equal to float32(t_i) as t_i (the
+emulator's last float32 sub-step), and at hundreds of seconds that value lies tens of µs after
+t_i, where a camera event can fall; so render absolute camera times only after subtracting an
+origin. Writers round t to the nearest
 µs, so write -> read is bit-exact in µs, x, y and p.
 
 Sensor geometry (`sensor_size`), first that applies:

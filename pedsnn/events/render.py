@@ -40,13 +40,19 @@ def _check_frame_times(frame_times, what):
 def interval_index(t, frame_times):
     """For each time, the index k of its interval (frame_times[k], frame_times[k+1]], or -1 outside.
 
-    Event times from the emulator's default float32 sub-steps end at float32(t_i), which can lie a
-    hair above t_i; so each boundary is taken as max(t_i, float32(t_i)). The next interval's first
-    sub-step lies a whole sub-step later, so nothing else moves.
+    The emulator's default float32 sub-steps end at float32(t_i), which can lie a hair above t_i;
+    a time equal to float32(t_i) therefore counts as t_i. Only that one value moves: no float32
+    lies strictly between t_i and float32(t_i), so float32 sub-step times bin exactly as with the
+    boundary max(t_i, float32(t_i)), while other times (camera µs at hundreds of seconds, where
+    float32's spacing is tens of µs) are not pulled back across a boundary.
     """
     ft = np.asarray(frame_times, dtype=np.float64)
-    edges = np.maximum(ft, ft.astype(np.float32).astype(np.float64))
-    k = np.searchsorted(edges, np.asarray(t, dtype=np.float64), side="left") - 1
+    t = np.asarray(t, dtype=np.float64)
+    k = np.searchsorted(ft, t, side="left") - 1
+    if len(ft):
+        f32 = ft.astype(np.float32).astype(np.float64)
+        b = np.clip(k, 0, len(ft) - 1)  # the boundary just below t
+        k = np.where((k >= 0) & (t == f32[b]) & (f32[b] > ft[b]), k - 1, k)
     k[(k < 0) | (k >= len(ft) - 1)] = -1
     return k
 
