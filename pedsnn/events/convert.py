@@ -4,7 +4,9 @@
 emulator parameters, seed, empty-frame filter, RGB kept); `emulate_frames` runs the emulator over
 frames and renders each inter-frame interval; `convert_sequence` writes one sequence folder:
 
-    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), written by a background thread
+    OUT/<name>/events.h5      v2e's layout (pedsnn.events.io), written by a background thread; with
+                              events_format aedat4 / evt3 / npz: events.aedat4 / events.raw /
+                              events.npz instead (pedsnn.events.formats), for DV and Metavision
     OUT/<name>/{N}-{Y}.png    one SOURCE frame per interval (t_{N-1}, t_N] ({N}.png unlabelled)
     OUT/<name>/manifest.json  the parameters, the emulator version and counts
     OUT/<name>/rgb/           the resized RGB frames, with keep_rgb
@@ -27,7 +29,7 @@ import numpy as np
 from .. import __version__
 from ..atomic import atomic_path, write_bytes
 from ..errors import PedsnnError
-from . import emulate
+from . import emulate, formats
 from .emulate import EmulatorParams, EventEmulator, preprocess
 from .io import EventFileWriter
 from .render import interval_index, is_empty_frame, source_frame_from_net, to_source_frames
@@ -35,6 +37,12 @@ from .sources import check_fps, prefetch
 
 MANIFEST = "manifest.json"
 FORMAT = "pedsnn-convert/1"
+EVENTS_FORMATS = ("h5", "aedat4", "evt3", "npz")  # the event file a sequence folder gets
+
+
+def events_file_name(events_format):
+    """'events.h5', 'events.aedat4', 'events.raw' (EVT3) or 'events.npz'."""
+    return "events" + formats.FORMAT_SUFFIX[events_format]
 
 
 def default_size(width, height):
@@ -53,7 +61,8 @@ def parse_size(text, what="--size"):
 @dataclasses.dataclass(frozen=True)
 class ConvertParams:
     """What decides a converted sequence. `size`: (W, H) of the emulation and the DVS frames,
-    None for half the input; `seed`: the emulator's (None: fresh randomness)."""
+    None for half the input; `seed`: the emulator's (None: fresh randomness); `events_format`:
+    the event file written (EVENTS_FORMATS)."""
 
     fps: float
     size: tuple | None = None
@@ -61,6 +70,9 @@ class ConvertParams:
     seed: int | None = None
     empty_filter: bool = False
     keep_rgb: bool = False
+    # part of record() like keep_rgb: it does not change the events or frames, but it changes the
+    # folder's files, so a finished folder in another format is not what the re-run asked for
+    events_format: str = "h5"
 
     def __post_init__(self):
         object.__setattr__(self, "fps", check_fps(self.fps, "fps"))
@@ -69,6 +81,8 @@ class ConvertParams:
             if w < 1 or h < 1:
                 raise PedsnnError(f"size: must be positive, got {w}x{h}")
             object.__setattr__(self, "size", (w, h))
+        if self.events_format not in EVENTS_FORMATS:
+            raise PedsnnError(f"events_format: must be one of {', '.join(EVENTS_FORMATS)}, got {self.events_format!r}")
         if not isinstance(self.emulator, EmulatorParams):
             object.__setattr__(self, "emulator", EmulatorParams(**dict(self.emulator)))
 
@@ -180,6 +194,16 @@ def _as_bgr(frame, what, i):
     return frame
 
 
+def event_writer(seq_dir, params: ConvertParams, attrs, codec="gzip"):
+    """The sequence's event file, written while it grows (add / close(frame_idx) / abort): h5 by a
+    background thread (io.EventFileWriter, `codec`), the other formats by formats.FormatWriter
+    (aedat4 and evt3 streamed by faery; npz held until close, as NPZ cannot grow)."""
+    path = Path(seq_dir) / events_file_name(params.events_format)
+    if params.events_format == "h5":
+        return EventFileWriter(path, attrs=attrs, codec=codec)
+    return formats.FormatWriter(path, params.events_format, attrs["width"], attrs["height"])
+
+
 # ---------------------------------------------------------------- one sequence folder
 
 def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, extra_params=None, input_info=None,
@@ -195,7 +219,7 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
     labels = labels_array(labels)
     what = (input_info or {}).get("path", out_dir)
     started = time.perf_counter()
-    n_read = n_written = n_empty = n_crossing = 0
+    n_read = n_written = n_empty = n_crossing = n_on = 0
     counts, frame_numbers, writer, size = [], [], None, None
 
     with atomic_path(out_dir) as tmp:
@@ -209,13 +233,14 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                     size = step.size
                     attrs = {"fps": params.fps, "width": W, "height": H, "seed": params.seed,
                              "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
-                    writer = EventFileWriter(tmp / "events.h5", attrs=attrs, codec=events_codec)
+                    writer = event_writer(tmp, params, attrs, events_codec)
                 n_read += 1
                 if params.keep_rgb:
                     cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
                 if step.dvs is not None:
                     writer.add(step.events)
                     counts.append(len(step.events))
+                    n_on += int(np.count_nonzero(step.events["p"] > 0))
                     if params.empty_filter and is_empty_frame(step.dvs):
                         n_empty += 1
                     else:
@@ -249,6 +274,7 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
             "name": out_dir.name,
             "input": input_info or {},
             "params": record,
+            "events_file": events_file_name(params.events_format),
             "emulator": {"class": "pedsnn.events.emulate.EventEmulator", "version": emulate.__version__},
             "pedsnn_version": __version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -259,9 +285,9 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                 "dvs_frames": n_written,
                 "empty_removed": n_empty,
                 "crossing_frames": n_crossing if labels is not None else None,
-                "events": writer.n_events,
-                "on_events": writer.n_on,
-                "off_events": writer.n_events - writer.n_on,
+                "events": sum(counts),
+                "on_events": n_on,
+                "off_events": sum(counts) - n_on,
                 "first_frame": frame_numbers[0] if frame_numbers else None,
                 "last_frame": frame_numbers[-1] if frame_numbers else None,
             },
