@@ -38,7 +38,9 @@ class Config:
     flip_p: float = 0.5
     brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
     crop: int = 56
-    # model
+    # model: which network (docs/model.md) and which frames it reads (DVS frames or the RGB beside them)
+    model: str = "convsnn"  # convsnn | convann | rgbcnn | events-logreg
+    input: str = "dvs"  # dvs | rgb
     tau: float = 2.0
     v_th: float = 0.5
     v_leak: float = 0.0
@@ -66,7 +68,10 @@ class Config:
     max_train_clips: int | None = None  # subsample the training split per epoch (quick runs)
 
 
-CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"), "device": None}
+CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"), "device": None,
+           "model": ("convsnn", "convann", "rgbcnn", "events-logreg"), "input": ("dvs", "rgb")}
+# the input each model reads (pedsnn.model.registry builds them)
+MODEL_INPUTS = {"convsnn": "dvs", "convann": "dvs", "rgbcnn": "rgb", "events-logreg": "dvs"}
 
 
 def field_types():
@@ -106,6 +111,10 @@ def validate(cfg: Config) -> Config:
     for k, choices in CHOICES.items():
         if choices and getattr(cfg, k) not in choices:
             raise PedsnnError(f"config key '{k}': must be one of {', '.join(choices)}, got {getattr(cfg, k)!r}")
+    if MODEL_INPUTS[cfg.model] != cfg.input:
+        need = MODEL_INPUTS[cfg.model]
+        raise PedsnnError(f"config key 'input': model {cfg.model} reads {need} frames, got input {cfg.input!r}; "
+                          f"pass --input {need}")
     if len(cfg.split) != 3 or any(s <= 0 for s in cfg.split) or abs(sum(cfg.split) - 1) > 1e-6:
         raise PedsnnError(f"config key 'split': three positive ratios summing to 1, got {cfg.split}")
     for k in ("T", "stride", "frame_size", "epochs", "batch_size"):

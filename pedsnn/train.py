@@ -1,4 +1,4 @@
-"""Training the Conv-SNN (SPEC §5) and `pedsnn train`.
+"""Training the Conv-SNN (SPEC §5), or the baseline that `model` names, and `pedsnn train`.
 
 One readable loop, in the paper's Algorithm 1 order:
 
@@ -92,16 +92,17 @@ def load_checkpoint(path):
 
 
 def load_model(path):
-    """(model in eval mode on CPU, Config) from a best.pt / last.pt checkpoint."""
-    from .model.convsnn import ConvSNN
+    """(model in eval mode on CPU, Config) from a best.pt / last.pt checkpoint; the model is the
+    one its saved config names (`model`, default convsnn)."""
+    from .model.registry import build_model
 
     state = load_checkpoint(path)
     cfg = config_mod.from_dict(state["config"], source=f"{path} (saved config)")
-    model = ConvSNN.from_config(cfg)
+    model = build_model(cfg)
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
-        raise PedsnnError(f"{path}: checkpoint weights do not fit the Conv-SNN ({str(e).splitlines()[0]})") from None
+        raise PedsnnError(f"{path}: checkpoint weights do not fit the {cfg.model} model ({str(e).splitlines()[0]})") from None
     return model.eval(), cfg
 
 
@@ -163,7 +164,7 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     that already finished is only re-evaluated if its metrics.json is missing.
     """
     from .data.datasets import make_loader, prepare
-    from .model.convsnn import ConvSNN
+    from .model.registry import build_model
 
     run_dir = Path(run_dir)
     last, best = run_dir / "last.pt", run_dir / "best.pt"
@@ -188,8 +189,13 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
         raise PedsnnError(f"{run_dir}: no training or validation clips (train {len(prep.train)}, "
                           f"val {len(prep.val)}); give more or longer sequences")
 
+    if cfg.model == "events-logreg":  # no gradient training: one fit, then the same evaluation
+        if state is None:
+            fit_events_logreg(cfg, prep, run_dir, data_hash, progress, log)
+        return finish(run_dir, prep, cfg, progress=progress, log=log)
+
     device = torch.device(cfg.device)
-    model = ConvSNN.from_config(cfg).to(device)
+    model = build_model(cfg).to(device)
     # fused: one kernel for all parameters (0.5 ms a step instead of 3.9 ms on 2 cores here)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                                   weight_decay=cfg.weight_decay, fused=True)
@@ -251,6 +257,29 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     return finish(run_dir, prep, cfg, progress=progress, log=log)
 
 
+def fit_events_logreg(cfg, prep, run_dir, data_hash, progress=True, log=print):
+    """events-logreg: fit on the training items (JAAD oversampled, not augmented), validate once,
+    and write best.pt = last.pt and a one-row history.csv like a one-epoch run."""
+    from .model import logreg
+    from .model.registry import build_model
+
+    t0 = time.time()
+    model = build_model(cfg)
+    weights = prep.class_weights.tolist() if cfg.class_weights else None
+    loss = logreg.fit(model, prep.train, weights, seed=cfg.seed)
+    val = validate(model, prep.val, cfg, progress)
+    stop = "fitted (logistic regression, one pass)"
+    history = [{"epoch": 1, "loss": loss, **val, "lr": float("nan"), "best": True, "seconds": round(time.time() - t0, 2)}]
+    early = {"best_accuracy": val["val_accuracy"], "best_epoch": 1, "bad_epochs": 0, "stopped": stop}
+    ckpt = {"model": model.state_dict(), "optimizer": {}, "scheduler": {}, "early_stop": early, "rng": rng_state(),
+            "history": history, "epoch": 1, "config": dataclasses.asdict(cfg), "data_hash": data_hash}
+    save_checkpoint({"model": ckpt["model"], "config": ckpt["config"], "epoch": 1, "val": val,
+                     "data_hash": data_hash}, run_dir / "best.pt")
+    save_checkpoint(ckpt, run_dir / "last.pt")
+    write_history(history, run_dir / "history.csv")
+    log(f"events-logreg: train log-loss {loss:.4f}  val acc {val['val_accuracy']:.4f} f1 {val['val_f1']:.4f}")
+
+
 def finish(run_dir, prep, cfg, progress=True, log=print):
     """Evaluate best.pt (no class weights) on the test splits; metrics.json, spike rates, report."""
     from .evaluate import evaluate_model, metrics_document, write_metrics, format_table
@@ -262,7 +291,8 @@ def finish(run_dir, prep, cfg, progress=True, log=print):
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
     doc = metrics_document(cfg, int(best["epoch"]), prep.audit, splits)
     write_metrics(doc, run_dir / "metrics.json")
-    _write_json(run_dir / "spike_rates.json", spike_rates_on_test(model, prep.test, cfg))
+    if hasattr(model, "spike_rates"):  # spiking models only
+        _write_json(run_dir / "spike_rates.json", spike_rates_on_test(model, prep.test, cfg))
     report.write_run_report(run_dir)
     log(format_table(doc))
     log(f"wrote {run_dir / 'metrics.json'} and {run_dir / 'report.md'}")

@@ -20,6 +20,8 @@ brightness:
 - 0.8
 - 1.2
 crop: 56
+model: convsnn
+input: dvs
 tau: 2.0
 v_th: 0.5
 v_leak: 0.0

@@ -1,8 +1,9 @@
-"""64x64 grey frame cache (SPEC §3).
+"""64x64 frame cache (SPEC §3): grey DVS frames, and the RGB frames beside them (`input: rgb`).
 
 Each sequence is decoded once (grey, then cv2.resize INTER_AREA to frame_size x frame_size) and
 stored as `<cache_dir>/<name>-<hash of source path>.npz` holding `frames` uint8 [F, S, S],
-`labels` and `key`. The key hashes the source path, the frame file names, sizes and mtimes and
+`labels` and `key`. Its RGB frames (kind "rgb", files from data/rgb.py) go to a separate entry
+`<name>-<hash>-rgb.npz` holding uint8 [F, 3, S, S] (RGB, channels first), resized the same way. The key hashes the source path, the frame file names, sizes and mtimes and
 the preprocessing parameters; a cache file whose key differs is rebuilt, an unchanged one is
 loaded without touching the source images. Files are written atomically, so a killed run never
 leaves a half-written cache.
@@ -36,24 +37,30 @@ def default_cache_dir(cfg, run_dir=None) -> Path:
     return Path(base) / "pedsnn"
 
 
-def preprocessing_params(frame_size: int) -> dict:
+KINDS = ("dvs", "rgb")
+
+
+def preprocessing_params(frame_size: int, kind: str = "dvs") -> dict:
+    if kind == "rgb":
+        return {"version": CACHE_VERSION, "colour": "IMREAD_COLOR, RGB, channels first", "resize": "INTER_AREA",
+                "size": frame_size}
     return {"version": CACHE_VERSION, "grey": "IMREAD_GRAYSCALE", "resize": "INTER_AREA", "size": frame_size}
 
 
-def cache_key(src: SequenceSource, frame_size: int) -> str:
+def cache_key(src: SequenceSource, frame_size: int, kind: str = "dvs") -> str:
     desc = {
         "path": str(Path(src.path).resolve()),
         "files": [[f.name, s, m] for f, s, m in zip(src.files, src.sizes, src.mtimes)],
-        "params": preprocessing_params(frame_size),
+        "params": preprocessing_params(frame_size, kind),
     }
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
 
 
-def cache_file(src: SequenceSource, cache_dir) -> Path:
-    # named by the source path only, so a changed input replaces its old entry instead of piling up
+def cache_file(src: SequenceSource, cache_dir, kind: str = "dvs") -> Path:
+    # named by the source path (and kind) only, so a changed input replaces its old entry instead of piling up
     tag = hashlib.sha256(str(Path(src.path).resolve()).encode()).hexdigest()[:16]
     name = re.sub(r"[^A-Za-z0-9_.-]+", "_", src.id)[-80:]
-    return Path(cache_dir) / f"{name}-{tag}.npz"
+    return Path(cache_dir) / f"{name}-{tag}{'' if kind == 'dvs' else '-' + kind}.npz"
 
 
 def _check_complete(path: Path, data: bytes):
@@ -66,14 +73,14 @@ def _check_complete(path: Path, data: bytes):
             raise PedsnnError(f"{path}: truncated JPEG image (no end-of-image marker)")
 
 
-def _decode(path: Path) -> np.ndarray:
-    """One image file -> grey uint8 [H, W]; PedsnnError naming the file when unreadable."""
+def _decode(path: Path, colour: bool = False) -> np.ndarray:
+    """One image file -> grey uint8 [H, W] (colour: BGR [H, W, 3]); PedsnnError naming the file when unreadable."""
     try:
         data = Path(path).read_bytes()
     except OSError as e:
         raise PedsnnError(f"{path}: cannot read image ({e.strerror or e})") from None
     _check_complete(path, data)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise PedsnnError(f"{path}: not a readable image")
     if img.dtype != np.uint8:  # 16-bit PNGs
@@ -81,19 +88,21 @@ def _decode(path: Path) -> np.ndarray:
     return img
 
 
-def _load_frame(path: Path, size: int) -> np.ndarray:
-    img = _decode(path)
-    if img.shape != (size, size):
+def _load_frame(path: Path, size: int, kind: str = "dvs") -> np.ndarray:
+    img = _decode(path, colour=kind == "rgb")
+    if img.shape[:2] != (size, size):
         img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    if kind == "rgb":
+        img = img[:, :, ::-1].transpose(2, 0, 1)  # BGR [S, S, 3] -> RGB [3, S, S]
     return img
 
 
-def build(src: SequenceSource, frame_size: int, pool=None) -> np.ndarray:
-    """Decode and resize every frame of `src` -> uint8 [F, S, S]."""
+def build(src: SequenceSource, frame_size: int, pool=None, kind: str = "dvs") -> np.ndarray:
+    """Decode and resize every frame of `src` -> uint8 [F, S, S] (rgb: [F, 3, S, S])."""
     if pool is None:
-        frames = [_load_frame(f, frame_size) for f in src.files]
+        frames = [_load_frame(f, frame_size, kind) for f in src.files]
     else:  # cv2 releases the GIL while decoding, so threads help and stay simple
-        frames = list(pool.map(lambda f: _load_frame(f, frame_size), src.files))
+        frames = list(pool.map(lambda f: _load_frame(f, frame_size, kind), src.files))
     return np.stack(frames).astype(np.uint8, copy=False)
 
 
@@ -108,15 +117,16 @@ def _read_cached(path: Path, key: str):
         return None  # missing or unusable entry: rebuild it
 
 
-def load(src: SequenceSource, cache_dir, frame_size: int = 64, pool=None) -> Sequence:
-    """The cached Sequence for `src`, building (and storing) it when absent or stale."""
-    path = cache_file(src, cache_dir)
-    key = cache_key(src, frame_size)
+def load(src: SequenceSource, cache_dir, frame_size: int = 64, pool=None, kind: str = "dvs") -> Sequence:
+    """The cached Sequence for `src`, building (and storing) it when absent or stale. kind "rgb":
+    `src` is the RGB source of a sequence (data/rgb.py) and the frames are [F, 3, S, S]."""
+    path = cache_file(src, cache_dir, kind)
+    key = cache_key(src, frame_size, kind)
     hit = _read_cached(path, key) if path.exists() else None
     if hit is not None:
         frames, _ = hit
     else:
-        frames = build(src, frame_size, pool)
+        frames = build(src, frame_size, pool, kind)
         labels = src.labels if src.labels is not None else np.zeros(0, np.uint8)
         try:
             with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -127,12 +137,13 @@ def load(src: SequenceSource, cache_dir, frame_size: int = 64, pool=None) -> Seq
     return Sequence(id=src.id, domain=src.domain, path=src.path, frames=frames, labels=src.labels)
 
 
-def load_all(sources, cache_dir, frame_size: int = 64, threads: int | None = None, progress=True) -> list[Sequence]:
+def load_all(sources, cache_dir, frame_size: int = 64, threads: int | None = None, progress=True,
+             kind: str = "dvs") -> list[Sequence]:
     """Load every source through the cache (decoding only what is missing or stale)."""
     threads = threads or min(8, os.cpu_count() or 1)
     with ThreadPoolExecutor(threads) if threads > 1 else _NoPool() as pool:
         bar = tqdm(sources, desc="frames cache", unit="seq", disable=None if progress else True, leave=False)
-        return [load(s, cache_dir, frame_size, pool) for s in bar]
+        return [load(s, cache_dir, frame_size, pool, kind) for s in bar]
 
 
 class _NoPool:

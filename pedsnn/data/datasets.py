@@ -43,11 +43,12 @@ def class_weights(labels) -> np.ndarray:
 
 
 class ClipDataset(Dataset):
-    """Clips `rows` of `table`, in table order: (x float32 [T, 1, S, S] in 0..1, y int64)."""
+    """Clips `rows` of `table`, in table order: (x float32 [T, C, S, S] in 0..1, y int64); C = 1
+    for grey frames [F, S, S], 3 for RGB frames [F, 3, S, S]."""
 
     def __init__(self, frames: list, table: ClipTable, rows, seq_ids: list, T: int = 9):
         rows = np.asarray(rows, dtype=np.int64)
-        self.frames = frames  # uint8 [F, S, S] per sequence, shared (not copied) between datasets
+        self.frames = frames  # uint8 [F, S, S] or [F, 3, S, S] per sequence, shared (not copied) between datasets
         self.T = T
         self.seq = table.seq[rows]
         self.start = table.start[rows]
@@ -63,7 +64,8 @@ class ClipDataset(Dataset):
         return self.frames[s][t : t + self.T].astype(np.float32) / np.float32(255.0)
 
     def _item(self, x, i):
-        return torch.from_numpy(np.ascontiguousarray(x[:, None])), torch.tensor(int(self.labels[i]), dtype=torch.int64)
+        x = x[:, None] if x.ndim == 3 else x  # grey frames get their channel axis
+        return torch.from_numpy(np.ascontiguousarray(x)), torch.tensor(int(self.labels[i]), dtype=torch.int64)
 
     def __getitem__(self, i):
         return self._item(self._clip(i), i)
@@ -200,7 +202,14 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
     """Everything training and evaluation need; writes run_dir/split_manifest.json when given."""
     sources, table, split_idx, manifest = plan(cfg)
     splits_mod.emit_warnings(manifest)
-    sequences = cache.load_all(sources, cache.default_cache_dir(cfg, run_dir), cfg.frame_size, progress=progress)
+    cache_dir = cache.default_cache_dir(cfg, run_dir)
+    if cfg.input == "rgb":  # the RGB frames of the same sequences and frame numbers: the same clips
+        from .rgb import rgb_source
+
+        sequences = cache.load_all([rgb_source(s) for s in sources], cache_dir, cfg.frame_size,
+                                   progress=progress, kind="rgb")
+    else:
+        sequences = cache.load_all(sources, cache_dir, cfg.frame_size, progress=progress)
     frames = [s.frames for s in sequences]
     ids = [s.id for s in sequences]
 

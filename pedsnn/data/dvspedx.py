@@ -152,6 +152,8 @@ def discover(root, domain: str) -> list[SequenceSource]:
             seq = _read_folder(Path(dirpath), root, domain)
             if seq is not None:
                 found.append(seq)
+                # a sequence's rgb/ holds its RGB frames (data/rgb.py), which may be named like DVS frames
+                dirnames[:] = [d for d in dirnames if d != "rgb"]
     except OSError as e:
         raise PedsnnError(f"{e.filename or root}: cannot read {domain} dataset folder ({e.strerror or e})") from None
     if not found:

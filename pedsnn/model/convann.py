@@ -1,0 +1,74 @@
+"""ConvANN: the Conv-SNN's layers with ReLU in place of LIF, the "same network without spikes"
+baseline (docs/model.md).
+
+Per frame on a Cx64x64 input (C = 1 for DVS frames, 3 for RGB):
+    Conv(C->16, 3x3, pad 1, no bias) + BN2d + MaxPool 2 + ReLU -> 16x32x32
+    Conv(16->32)                     + BN2d + MaxPool 2 + ReLU -> 32x16x16
+    Conv(32->64)                     + BN2d + MaxPool 2 + ReLU -> 64x8x8
+    flatten 4096 -> Linear(4096->256) + BN1d + ReLU -> Linear(256->2)
+Logits = mean over t of the per-frame logits, as in the SNN; with C = 1 the parameters are those of
+ConvSNN exactly (1,073,266, same names, same initialisation).
+
+Without membrane state the T frames of a clip are independent samples, so all B*T frames run as
+one batch and BN normalises over all of them (the SNN's BN normalises each timestep's batch).
+"""
+
+import torch.nn.functional as F
+from torch import nn
+
+from .convsnn import CHANNELS
+
+N_PARAMS = 1_073_266
+
+
+class ConvANN(nn.Module):
+    """`forward(x [B, T, C, 64, 64] in 0..1) -> logits [B, 2]`; C = `in_channels`."""
+
+    def __init__(self, in_channels=1):
+        super().__init__()
+        self.in_channels = int(in_channels)
+        c = (self.in_channels, *CHANNELS[1:])
+        self.conv1 = nn.Conv2d(c[0], c[1], 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(c[1])
+        self.conv2 = nn.Conv2d(c[1], c[2], 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c[2])
+        self.conv3 = nn.Conv2d(c[2], c[3], 3, padding=1, bias=False)
+        self.bn3 = nn.BatchNorm2d(c[3])
+        self.fc1 = nn.Linear(c[3] * 8 * 8, 256)
+        self.bn_fc = nn.BatchNorm1d(256)
+        self.fc_out = nn.Linear(256, 2)
+        self.reset_parameters()
+
+    @classmethod
+    def from_config(cls, cfg):
+        return cls(in_channels=3 if cfg.input == "rgb" else 1)
+
+    def reset_parameters(self):
+        # ConvSNN's initialisation, so that the two differ only in the neuron
+        for conv, _ in self.blocks():
+            nn.init.kaiming_uniform_(conv.weight, nonlinearity="relu")
+        for fc in (self.fc1, self.fc_out):
+            nn.init.xavier_uniform_(fc.weight)
+            nn.init.zeros_(fc.bias)
+        for bn in (self.bn1, self.bn2, self.bn3, self.bn_fc):
+            bn.reset_parameters()
+
+    def blocks(self):
+        return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
+
+    def forward(self, x):
+        check_input(x, self.in_channels, type(self).__name__)
+        B, T = x.shape[:2]
+        s = x.reshape(B * T, *x.shape[2:])
+        for conv, bn in self.blocks():
+            s = F.relu(F.max_pool2d(bn(conv(s)), 2))
+        s = F.relu(self.bn_fc(self.fc1(s.flatten(1))))
+        return self.fc_out(s).view(B, T, -1).mean(1)
+
+
+def check_input(x, channels, name):
+    import torch
+
+    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != channels or tuple(x.shape[3:]) != (64, 64):
+        shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
+        raise ValueError(f"{name} expects x of shape [B, T, {channels}, 64, 64], got {shape}")

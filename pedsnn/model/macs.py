@@ -1,0 +1,36 @@
+"""Dense multiply-accumulates per clip of a network: what a conventional (non-spiking) accelerator
+computes. For the Conv-SNN this is the upper bound its synaptic operations reach when every neuron
+spikes at every timestep; SynOps (spike-driven) need the measured spike rates.
+
+Counted with forward hooks on nn.Conv2d / nn.Linear during one forward of an all-zero clip (the
+Conv-SNN through its readable per-timestep loop, which calls the modules); BN, pooling, ReLU and
+LIF updates are not multiply-accumulates of a weight and are not counted.
+"""
+
+import torch
+from torch import nn
+
+
+def dense_macs_per_clip(model, clip_shape):
+    """Weight MACs of one clip of shape (T, C, H, W); 0 for a model without conv / linear layers."""
+    total = [0]
+
+    def hook(mod, inputs, out):
+        if isinstance(mod, nn.Conv2d):
+            k = mod.kernel_size[0] * mod.kernel_size[1] * mod.in_channels // mod.groups
+            total[0] += out.numel() * k
+        else:
+            total[0] += out.numel() * mod.in_features
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv2d, nn.Linear))]
+    was_training = model.training
+    try:
+        model.eval()
+        with torch.no_grad():
+            x = torch.zeros((1, *clip_shape))
+            getattr(model, "forward_reference", model)(x)
+    finally:
+        for h in handles:
+            h.remove()
+        model.train(was_training)
+    return int(total[0])
