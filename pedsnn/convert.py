@@ -42,6 +42,7 @@ EMULATOR_PARAMS = (
     "shot_noise_rate_hz",
     "refractory_period_s",
 )
+RGB_SIZE = 64  # --keep-rgb: the RGB frames at the size training reads (data/rgb.py)
 JAAD_FPS = 30000 / 1001  # 29.97: what the JAAD clips declare; used for `images/` without --fps
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -109,7 +110,7 @@ def sequence_params(fps, size, emulator_params=None, seed=None, empty_filter=Fal
         "emulator_version": emulator_version(),
         "seed": None if seed is None else int(seed),
         "empty_filter": bool(empty_filter),
-        "keep_rgb": bool(keep_rgb),
+        "keep_rgb": keep_rgb if keep_rgb == "dvs" else bool(keep_rgb),
         "labels": labels_digest(_labels_array(labels)),
         **(extra or {}),
     }
@@ -176,7 +177,10 @@ def convert_sequence(
     `frames`: BGR uint8 images, or `(index, image)` pairs with increasing source indices (a
     FrameSource yields those; a gap is a skipped corrupt frame). `labels`: one 0/1 per source
     frame (array or {frame: label}); DVS frame N takes label[N]. `size`: (W, H) of the
-    emulation, default half the input. Returns the manifest (a dict).
+    emulation, default half the input. `keep_rgb`: True writes every source frame at the
+    emulation size as `rgb/rgb_{i:06d}.jpg` (the embedded dataset); "dvs" (`--keep-rgb`) writes
+    the source frame of each DVS frame at 64x64 as `rgb/<the DVS frame's name>`. Both are what
+    `input: rgb` reads. Returns the manifest (a dict).
     """
     import cv2
 
@@ -190,6 +194,9 @@ def convert_sequence(
     labels = _labels_array(labels)
     params = sequence_params(fps, size, emulator_params, seed, empty_filter, keep_rgb, labels, extra_params)
     emu_params = params["emulator"]
+    if keep_rgb not in (False, True, "dvs"):
+        raise ValueError(f"keep_rgb: False, True or 'dvs', got {keep_rgb!r}")
+    keep_rgb = keep_rgb if keep_rgb == "dvs" else bool(keep_rgb)
     started = time.perf_counter()
     n_read = n_written = n_empty = n_crossing = 0
     first_size = emu = t_prev = i_prev = None
@@ -219,7 +226,7 @@ def convert_sequence(
             t = i / fps
             events = emu.generate_events(preprocess(frame, W, H), t)
             n_read += 1
-            if keep_rgb:
+            if keep_rgb is True:
                 cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(frame, (W, H), interpolation=cv2.INTER_AREA))
             if t_prev is not None:
                 writer.add(events)
@@ -237,6 +244,10 @@ def convert_sequence(
                         n_crossing += y
                     if not cv2.imwrite(str(tmp / name), dvs):
                         raise PedsnnError(f"{out_dir}: cannot write {name}")
+                    if keep_rgb == "dvs":  # source frame N beside DVS frame N, at the training size
+                        rgb = cv2.resize(frame, (RGB_SIZE, RGB_SIZE), interpolation=cv2.INTER_AREA)
+                        if not cv2.imwrite(str(tmp / "rgb" / name), rgb):
+                            raise PedsnnError(f"{out_dir}: cannot write rgb/{name}")
                     frame_numbers.append(i)
                     n_written += 1
             t_prev, i_prev = t, i
@@ -442,7 +453,7 @@ def plan_jobs(args):
         seq_size = size or default_size(src.width, src.height)
         seed = sequence_seed(args.seed, name)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
-        params = sequence_params(src.fps, seq_size, emulator_params, seed, args.empty_filter, args.keep_rgb, labels, extra)
+        params = sequence_params(src.fps, seq_size, emulator_params, seed, args.empty_filter, "dvs" if args.keep_rgb else False, labels, extra)
         jobs.append(
             dict(
                 name=name,
@@ -453,7 +464,7 @@ def plan_jobs(args):
                 seed=seed,
                 emulator_params=emulator_params,
                 empty_filter=args.empty_filter,
-                keep_rgb=args.keep_rgb,
+                keep_rgb="dvs" if args.keep_rgb else False,
                 out_dir=out / name,
                 params=params,
                 run_seed=args.seed,
@@ -601,7 +612,7 @@ def add_arguments(p):
         g.add_argument(f"--{k.replace('_', '-')}", dest=k, type=float, metavar="V", help=f"default {defaults[k].default:g}")
     p.add_argument("--seed", type=int, default=0, help="emulator seed; each sequence derives its own from it (default 0)")
     p.add_argument("--empty-filter", action="store_true", help="drop near-empty DVS frames (SPEC §2, JAAD)")
-    p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
+    p.add_argument("--keep-rgb", action="store_true", help="also write each DVS frame's RGB source frame at 64x64 as <name>/rgb/{N}-{Y}.png (input: rgb)")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")

@@ -338,7 +338,8 @@ def plot_rgb_dvs_strip(domain_root, path, domain, n=6, seed=0):
     rows = []
     for crossing, folder in picked:
         frames = _pick_frames(seqs[folder], n, crossing)
-        rgb = [folder / "rgb" / f"rgb_{N:06d}.jpg" for N, _, _ in frames]
+        rgb = [folder / "rgb" / (f"rgb_{N:06d}.jpg" if (folder / "rgb" / f"rgb_{N:06d}.jpg").is_file() else p.name)
+               for N, _, p in frames]  # the embedded dataset's names, or those of `convert --keep-rgb`
         label = "crossing" if crossing else "non-crossing"
         if all(p.is_file() for p in rgb):
             rows.append((f"{label}\nRGB", [cv2.imread(str(p))[:, :, ::-1] for p in rgb], frames))

@@ -89,7 +89,7 @@ def _decode(path: Path, colour: bool = False) -> np.ndarray:
 
 
 def _load_frame(path: Path, size: int, kind: str = "dvs") -> np.ndarray:
-    img = _decode(path, colour=kind == "rgb")
+    img = _decode(path, colour=True) if kind == "rgb" else _decode(path)
     if img.shape[:2] != (size, size):
         img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
     if kind == "rgb":
