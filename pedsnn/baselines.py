@@ -70,8 +70,9 @@ def run(cfg, out_dir, models=MODELS, seeds=SEEDS, progress=False, log=print):
     return result
 
 
-def mean_sd_ci(values, level=0.95):
-    """(mean, sd, [lo, hi]) of values with a Student-t interval; None entries are left out."""
+def mean_sd_ci(values, level=0.95, bounds=(-1.0, 1.0)):
+    """(mean, sd, [lo, hi]) of values with a Student-t interval clipped to `bounds` (metrics lie in
+    0..1, their differences in -1..1); None entries are left out."""
     from scipy import stats
 
     v = np.array([x for x in values if x is not None], dtype=np.float64)
@@ -82,7 +83,7 @@ def mean_sd_ci(values, level=0.95):
         return m, None, None
     sd = float(v.std(ddof=1))
     h = float(stats.t.ppf((1 + level) / 2, len(v) - 1)) * sd / math.sqrt(len(v))
-    return m, sd, [m - h, m + h]
+    return m, sd, [max(bounds[0], m - h), min(bounds[1], m + h)]
 
 
 def summarise(rows, split="combined", reference="convsnn"):
@@ -95,7 +96,7 @@ def summarise(rows, split="combined", reference="convsnn"):
         s = {"n_seeds": len(mine), "params": mine[0]["params"], "dense_macs_per_clip": mine[0]["dense_macs_per_clip"],
              "train_seconds_mean": float(np.mean([r["train_seconds"] for r in mine]))}
         for k in METRICS:
-            m, sd, ci = mean_sd_ci([r["splits"][split][k] for r in mine])
+            m, sd, ci = mean_sd_ci([r["splits"][split][k] for r in mine], bounds=(0.0, 1.0))
             s[k] = {"mean": m, "sd": sd, "ci95": ci}
             if model != reference and ref:
                 d = [r["splits"][split][k] - ref[r["seed"]]["splits"][split][k] for r in mine

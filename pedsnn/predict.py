@@ -52,6 +52,9 @@ def main(args):
         raise PedsnnError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
     model, cfg = load_checkpoint_model(args.checkpoint, args.device)
+    if cfg.input != "dvs" or (args.stream and cfg.model != "convsnn"):
+        raise PedsnnError(f"{args.checkpoint}: a {cfg.model} model; predict feeds DVS frames"
+                          + (" and --stream needs the Conv-SNN" if cfg.input == "dvs" else ""))
     sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=args.sensor_size, seed=args.seed)
     header = ["sequence", "frame", "label", "p_crossing"] + (["latency_ms", "total_ms"] if args.stream else [])
     try:

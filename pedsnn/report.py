@@ -269,7 +269,8 @@ def write_run_report(run_dir):
     manifest = _read_json(run_dir / "split_manifest.json", {})
     rates = _read_json(run_dir / "spike_rates.json", {})
     stop = _stop_reason(run_dir)
-    tag = f"(`{cfg['protocol']}` protocol)"
+    model = cfg.get("model", "convsnn")
+    tag = f"(`{cfg['protocol']}` protocol)" if model == "convsnn" else f"(`{model}`, `{cfg['protocol']}` protocol)"
     plot_training_curves(history, run_dir / "training_curves.png", title=f"({cfg['protocol']})")
     plot_split_bars(metrics["splits"], run_dir / "split_bars.png", title=f"({cfg['protocol']}, best epoch {metrics['best_epoch']})")
     plot_confusions(metrics["splits"], run_dir / "confusion.png", title=f"{cfg['protocol']} protocol, best checkpoint")

@@ -44,6 +44,10 @@ def test_train_cli_writes_a_normal_run_folder(tmp_path, one_thread, model, extra
     net, cfg = load_model(out / "best.pt")
     assert type(net).__name__ == cls and cfg.model == model
     assert not (out / "spike_rates.json").exists()  # no spikes in these models
+    # evaluate rebuilds the model and its input (RGB for rgbcnn) from the saved config
+    assert cli(["evaluate", str(out / "best.pt"), "--out", str(tmp_path / "ev"), "--workers", "0", "--bootstrap", "20"]) == 0
+    again = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert again["splits"]["combined"]["accuracy"] == doc["splits"]["combined"]["accuracy"]
     if model == "events-logreg":  # resuming a finished fit re-evaluates, it does not refit
         before = (out / "best.pt").read_bytes()
         assert train_cli(tmp_path / "data", out, "--model", model, "--resume") == 0
