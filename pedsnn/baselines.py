@@ -7,7 +7,6 @@ Run folders are `out/<model>/seed<k>/`; a finished one (metrics.json present) is
 retrained, and a killed one resumes, so `run` can be called again after an interruption.
 """
 
-import json
 import math
 from pathlib import Path
 
@@ -15,6 +14,10 @@ import numpy as np
 
 from . import config as config_mod
 from .config import MODEL_INPUTS
+from .model.macs import dense_macs_per_clip
+from .model.registry import build_model, input_shape
+from .runs import RunDir, read_history, read_json, write_json
+from .train import train
 
 MODELS = tuple(MODEL_INPUTS)  # convsnn, convann, rgbcnn, events-logreg
 SEEDS = (0, 1, 2)
@@ -29,9 +32,6 @@ def model_config(cfg, model, seed):
 def cost(cfg):
     """{params, dense_macs_per_clip} of cfg's model. events-logreg: its weights and one MAC per
     feature (the thresholding and counting of 2 T + 8 statistics is not counted)."""
-    from .model.macs import dense_macs_per_clip
-    from .model.registry import build_model, input_shape
-
     model = build_model(cfg)
     if cfg.model == "events-logreg":
         n = int(model.coef.numel())
@@ -42,31 +42,24 @@ def cost(cfg):
 
 def run(cfg, out_dir, models=MODELS, seeds=SEEDS, progress=False, log=print):
     """Train (or read) every model x seed under out_dir; returns and writes the baselines document."""
-    from .train import read_history, train
-
     out_dir = Path(out_dir)
     rows = []
     for model in models:
         for seed in seeds:
             c = model_config(cfg, model, seed)
-            run_dir = out_dir / model / f"seed{seed}"
-            metrics = run_dir / "metrics.json"
-            if metrics.is_file():
-                doc = json.loads(metrics.read_text())
-            else:
-                log(f"--- {model} seed {seed} -> {run_dir}")
-                doc = train(c, run_dir, resume=(run_dir / "last.pt").exists(), progress=progress, log=log)
-            seconds = sum(h["seconds"] for h in read_history(run_dir / "history.csv"))
-            rows.append({"model": model, "seed": int(seed), "run_dir": str(run_dir), "best_epoch": doc["best_epoch"],
+            run = RunDir(out_dir / model / f"seed{seed}")
+            doc = read_json(run.metrics)
+            if doc is None:
+                log(f"--- {model} seed {seed} -> {run.root}")
+                doc = train(c, run.root, resume=run.last.exists(), progress=progress, log=log)
+            seconds = sum(h["seconds"] for h in read_history(run.history))
+            rows.append({"model": model, "seed": int(seed), "run_dir": str(run.root), "best_epoch": doc["best_epoch"],
                          "train_seconds": round(seconds, 1), **cost(c),
                          "splits": {s: {k: m.get(k) for k in ("n", *METRICS)} for s, m in doc["splits"].items()}})
     result = {"protocol": cfg.protocol, "models": list(models), "seeds": [int(s) for s in seeds],
               "runs": rows, "summary": summarise(rows)}
-    from .atomic import atomic_path
-
     out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out_dir / "baselines.json") as tmp:
-        Path(tmp).write_text(json.dumps(result, indent=1) + "\n")
+    write_json(out_dir / "baselines.json", result)
     return result
 
 

@@ -56,7 +56,9 @@ def test_writes_three_domain_roots_in_the_dvspedx_layout(tiny):
             names = _frames(seq)
             assert max(names) >= 59  # sequences of at least 60 source frames
             assert (seq / "events.h5").is_file() and (seq / "manifest.json").is_file()
-            assert len(list((seq / "rgb").glob("rgb_*.jpg"))) == _meta(seq)["source_frames"]
+            rgb = sorted((seq / "rgb").iterdir())  # rendered frame N beside DVS frame N, 64x64
+            assert [p.name for p in rgb] == sorted(p.name for p in seq.glob("*.png"))
+            assert cv2.imread(str(rgb[0])).shape == (64, 64, 3)
             img = cv2.imread(str(next(seq.glob("*.png"))), cv2.IMREAD_UNCHANGED)
             assert img.shape == (128, 128) and set(np.unique(img)) <= {0, 127, 255}
 

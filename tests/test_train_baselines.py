@@ -28,7 +28,7 @@ def train_cli(root, out, *extra):
 @pytest.mark.parametrize("model, extra, cls", [("convann", [], "ConvANN"), ("rgbcnn", ["--input", "rgb"], "RGBCNN"),
                                                ("events-logreg", [], "EventsLogReg")])
 def test_train_cli_writes_a_normal_run_folder(tmp_path, one_thread, model, extra, cls):
-    from pedsnn.train import load_model, read_history
+    from pedsnn.runs import load_model, read_history
 
     write_dataset(tmp_path / "data", n_seq=4, rgb=True)
     out = tmp_path / model
@@ -37,6 +37,7 @@ def test_train_cli_writes_a_normal_run_folder(tmp_path, one_thread, model, extra
         assert (out / f).is_file(), f
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["best_epoch"] == 1 and not doc["splits"]["combined"]["absent"]
+    assert doc["model"] == model and doc["backend"] == "torch"
     assert 0 <= doc["splits"]["combined"]["accuracy"] <= 1
     assert len(read_history(out / "history.csv")) == 1
     state = torch.load(out / "best.pt", weights_only=True)
@@ -89,7 +90,7 @@ def test_rgb_frame_missing_for_one_dvs_frame_is_named(tmp_path):
     from pedsnn.data.dvspedx import discover
 
     write_dataset(tmp_path, n_seq=1, rgb=True, domains=("jaad",))
-    (tmp_path / "jaad" / "seq_000" / "rgb" / "rgb_000005.jpg").unlink()
+    (tmp_path / "jaad" / "seq_000" / "rgb" / "5-0.png").unlink()
     [src] = discover(tmp_path / "jaad", "jaad")
     with pytest.raises(PedsnnError, match=r"seq_000/rgb: no RGB frame for DVS frame\(s\) \[5\]"):
         rgb_source(src)

@@ -1,4 +1,4 @@
-"""64x64 frame cache (SPEC §3): grey DVS frames, and the RGB frames beside them (`input: rgb`).
+"""64x64 frame cache (docs/data.md): grey DVS frames, and the RGB frames beside them (`input: rgb`).
 
 Each sequence is decoded once (grey, then cv2.resize INTER_AREA to frame_size x frame_size) and
 stored as `<cache_dir>/<name>-<hash of source path>.npz` holding `frames` uint8 [F, S, S],

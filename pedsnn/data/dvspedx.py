@@ -2,9 +2,9 @@
 
 A sequence folder is any folder (found recursively) holding frames named `{N}-{Y}.png|jpg`
 (N = the first `(\\d+)-` match, Y = the last `-` field, 0 or 1) or unlabelled `{N}.png|jpg`.
-Folders without such a frame are not sequences, so e.g. `rgb/rgb_000001.jpg` next to the DVS
-frames is ignored; any other image file inside a sequence folder is an error naming it, because
-silently dropping frames would shift clips and labels.
+Folders without such a frame are not sequences, and a sequence's `rgb/` (its RGB frames, named
+like the DVS frames: data/rgb.py) is not searched; any other image file inside a sequence folder
+is an error naming it, because silently dropping frames would shift clips and labels.
 
 This module only looks at names and file metadata; decoding happens in `cache.py`.
 """
@@ -152,7 +152,7 @@ def discover(root, domain: str) -> list[SequenceSource]:
             seq = _read_folder(Path(dirpath), root, domain)
             if seq is not None:
                 found.append(seq)
-                # a sequence's rgb/ holds its RGB frames (data/rgb.py), which may be named like DVS frames
+                # a sequence's rgb/ holds its RGB frames (data/rgb.py), named like its DVS frames
                 dirnames[:] = [d for d in dirnames if d != "rgb"]
     except OSError as e:
         raise PedsnnError(f"{e.filename or root}: cannot read {domain} dataset folder ({e.strerror or e})") from None

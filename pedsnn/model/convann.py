@@ -13,6 +13,7 @@ Without membrane state the T frames of a clip are independent samples, so all B*
 one batch and BN normalises over all of them (the SNN's BN normalises each timestep's batch).
 """
 
+import torch
 import torch.nn.functional as F
 from torch import nn
 
@@ -23,6 +24,8 @@ N_PARAMS = 1_073_266
 
 class ConvANN(nn.Module):
     """`forward(x [B, T, C, 64, 64] in 0..1) -> logits [B, 2]`; C = `in_channels`."""
+
+    backend = "torch"  # what metrics.json records: plain torch layers, no C++ kernels
 
     def __init__(self, in_channels=1):
         super().__init__()
@@ -67,8 +70,6 @@ class ConvANN(nn.Module):
 
 
 def check_input(x, channels, name):
-    import torch
-
     if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != channels or tuple(x.shape[3:]) != (64, 64):
         shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
         raise ValueError(f"{name} expects x of shape [B, T, {channels}, 64, 64], got {shape}")

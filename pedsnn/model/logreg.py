@@ -21,9 +21,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..data.datasets import ClipDataset
+
 ON_LEVEL = 0.75  # above neutral grey even after the brightness augmentation (x 0.8..1.2)
 OFF_LEVEL = 0.25
 N_EXTRA = 8  # features besides the 2 T per-frame counts
+FIT_NOTE = "one fit (logistic regression)"  # how its training ends, for the run report
 
 
 def n_features(T):
@@ -39,8 +42,8 @@ def clip_features(x):
     on, off = (x > ON_LEVEL).double(), (x < OFF_LEVEL).double()
     ev = on + off
     n_on, n_off, n = on.sum((2, 3)), off.sum((2, 3)), ev.sum((2, 3))  # [B, T]
-    xs = (torch.arange(W, dtype=torch.float64) + 0.5) / W
-    ys = (torch.arange(H, dtype=torch.float64) + 0.5) / H
+    xs = (torch.arange(W, dtype=torch.float64, device=x.device) + 0.5) / W
+    ys = (torch.arange(H, dtype=torch.float64, device=x.device) + 0.5) / H
     sx, sy = (ev.sum(2) * xs).sum(2), (ev.sum(3) * ys).sum(2)  # [B, T] event-weighted coordinate sums
     total = n.sum(1, keepdim=True)
     mx = torch.where(total > 0, sx.sum(1, keepdim=True) / total.clamp(min=1), torch.full_like(total, 0.5))
@@ -48,7 +51,7 @@ def clip_features(x):
     cx = torch.where(n > 0, sx / n.clamp(min=1), mx)
     cy = torch.where(n > 0, sy / n.clamp(min=1), my)
     net_dx, net_dy = cx[:, -1] - cx[:, 0], cy[:, -1] - cy[:, 0]
-    steps = lambda c: c.diff(dim=1).abs().mean(1) if T > 1 else torch.zeros(B, dtype=torch.float64)  # noqa: E731
+    steps = lambda c: c.diff(dim=1).abs().mean(1) if T > 1 else torch.zeros(B, dtype=torch.float64, device=x.device)  # noqa: E731
     extra = torch.stack([n_on.sum(1) / total[:, 0].clamp(min=1), net_dx, net_dy, net_dx.abs(),
                          steps(cx), steps(cy), cx.mean(1), cy.mean(1)], 1)
     return torch.cat([n_on / (H * W), n_off / (H * W), extra], 1)
@@ -56,6 +59,8 @@ def clip_features(x):
 
 class EventsLogReg(nn.Module):
     """`forward(x [B, T, 1, 64, 64]) -> logits [B, 2]` = [0, w . standardised features + b]."""
+
+    backend = "torch"  # what metrics.json records; the features and the logit are plain torch ops
 
     def __init__(self, T=9):
         super().__init__()
@@ -77,8 +82,6 @@ class EventsLogReg(nn.Module):
 
 def dataset_features(dataset, batch=256):
     """(features float64 [N, F], labels int64 [N]) of a ClipDataset's clips, never augmented."""
-    from ..data.datasets import ClipDataset
-
     X, y = [], []
     for lo in range(0, len(dataset.seq), batch):
         items = [ClipDataset.__getitem__(dataset, i) for i in range(lo, min(lo + batch, len(dataset.seq)))]
