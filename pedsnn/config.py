@@ -42,7 +42,9 @@ class Config:
     flip_p: float = 0.5
     brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
     crop: int = 56
-    # model
+    # model: which network (docs/model.md) and which frames it reads (DVS frames or the RGB beside them)
+    model: str = "convsnn"  # convsnn | convann | rgbcnn | events-logreg
+    input: str = "dvs"  # dvs | rgb
     tau: float = 2.0
     v_th: float = 0.5
     v_leak: float = 0.0
@@ -72,7 +74,10 @@ class Config:
 
 
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
+           "model": ("convsnn", "convann", "rgbcnn", "events-logreg"), "input": ("dvs", "rgb"),
            "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch")}
+# the input each model reads (pedsnn.model.registry builds them)
+MODEL_INPUTS = {"convsnn": "dvs", "convann": "dvs", "rgbcnn": "rgb", "events-logreg": "dvs"}
 LEGACY = {"fast": ("backend", {True: "auto", False: "reference"})}  # old key: (new key, value map)
 
 
@@ -113,6 +118,10 @@ def validate(cfg: Config) -> Config:
     for k, choices in CHOICES.items():
         if choices and getattr(cfg, k) not in choices:
             raise PedsnnError(f"config key '{k}': must be one of {', '.join(choices)}, got {getattr(cfg, k)!r}")
+    if MODEL_INPUTS[cfg.model] != cfg.input:
+        need = MODEL_INPUTS[cfg.model]
+        raise PedsnnError(f"config key 'input': model {cfg.model} reads {need} frames, got input {cfg.input!r}; "
+                          f"pass --input {need}")
     if len(cfg.split) != 3 or any(s <= 0 for s in cfg.split) or abs(sum(cfg.split) - 1) > 1e-6:
         raise PedsnnError(f"config key 'split': three positive ratios summing to 1, got {cfg.split}")
     for k in ("T", "stride", "frame_size", "epochs", "batch_size"):
@@ -201,6 +210,8 @@ HELP = {
     "oversample_jaad": "repeat JAAD training clips k = round(N_carla / N_jaad) times",
     "augment": "clip-consistent augmentation of JAAD training clips", "flip_p": "horizontal flip probability",
     "brightness": "brightness factor range [lo, hi]", "crop": "crop side before resizing back",
+    "model": "network: convsnn (the paper's), convann, rgbcnn or events-logreg (docs/model.md)",
+    "input": "frames the model reads: dvs, or rgb (the RGB frames beside them; rgbcnn)",
     "tau": "LIF membrane time constant (steps)", "v_th": "LIF threshold", "v_leak": "LIF leak and reset potential",
     "surrogate_scale": "surrogate gradient peak", "backend": "implementation: auto, reference, torch or cpp",
     "epochs": "maximum epochs", "batch_size": "clips per batch", "lr": "AdamW learning rate",

@@ -322,7 +322,7 @@ def add_arguments(p):
     p.add_argument("--events-format", choices=EVENTS_FORMATS, default="h5",
                    help="the event file: h5 (default: v2e's layout, events.h5), aedat4 (iniVation DV), evt3 "
                         "(Prophesee Metavision, events.raw) or npz")
-    p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
+    p.add_argument("--keep-rgb", action="store_true", help="also write the RGB source frame of each DVS frame at 64x64 as <name>/rgb/{N}-{Y}.png (input: rgb)")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")

@@ -3,7 +3,8 @@
 The best checkpoint is evaluated without class weights: the class weights only shape the training
 loss; predictions are argmax(logits) and scores are softmax probabilities of the crossing class.
 
-metrics.json: `protocol`, `best_epoch`, `backend` (the implementation that ran, model/backend.py),
+metrics.json: `protocol`, `model` (the config's), `best_epoch`, `backend` (the implementation that ran,
+model/backend.py),
 `leakage` (the split's audit) and `splits`, one entry per test split
 `jaad`, `carla_normal`, `carla_adverse`, `combined`:
     n (clips), n_sequences, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc,
@@ -205,6 +206,7 @@ def metrics_document(cfg, best_epoch, audit, splits, backend):
     """The metrics.json document (see the module docstring)."""
     return {
         "protocol": cfg.protocol,
+        "model": cfg.model,
         "best_epoch": best_epoch,
         "backend": backend,
         "leakage": {k: float(audit[k]) for k in manifest_mod.LEAKAGE},

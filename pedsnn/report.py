@@ -18,6 +18,7 @@ from .atomic import atomic_path
 from .config import DOMAINS, TEST_SPLITS
 from .data.dvspedx import parse_frame_name
 from .data.manifest import LEAKAGE
+from .model.logreg import FIT_NOTE
 from .runs import RunDir, read_history, read_json, stop_reason
 
 SPLIT_NAMES = {"jaad": "JAAD DVS", "carla_normal": "CARLA DVS (normal)",
@@ -270,9 +271,11 @@ def write_run_report(run_dir):
     metrics = read_json(run.metrics)
     manifest = read_json(run.manifest, {})
     rates = read_json(run.spike_rates, {})
-    stop = stop_reason(history, cfg["epochs"], cfg["early_stop_patience"], cfg["early_stop_delta"])
+    model = cfg.get("model", "convsnn")
+    stop = (FIT_NOTE if model == "events-logreg"
+            else stop_reason(history, cfg["epochs"], cfg["early_stop_patience"], cfg["early_stop_delta"]))
     name = protocol_title(cfg["protocol"])
-    tag = f"({name})"
+    tag = f"({name})" if model == "convsnn" else f"(`{model}`, {name})"
     plot_training_curves(history, run.png("training_curves"), title=f"({name})")
     plot_split_bars(metrics["splits"], run.png("split_bars"), title=f"({name}, best epoch {metrics['best_epoch']})")
     plot_confusions(metrics["splits"], run.png("confusion"), title=f"{name}, best checkpoint")
@@ -338,7 +341,7 @@ def plot_rgb_dvs_strip(domain_root, path, domain, n=6, seed=0):
     rows = []
     for crossing, folder in picked:
         frames = _pick_frames(seqs[folder], n, crossing)
-        rgb = [folder / "rgb" / f"rgb_{N:06d}.jpg" for N, _, _ in frames]
+        rgb = [folder / "rgb" / p.name for _, _, p in frames]  # each DVS frame's RGB frame (data/rgb.py)
         label = "crossing" if crossing else "non-crossing"
         if all(p.is_file() for p in rgb):
             rows.append((f"{label}\nRGB", [cv2.imread(str(p))[:, :, ::-1] for p in rgb], frames))

@@ -27,7 +27,7 @@ import torch
 from . import config as config_mod
 from .atomic import atomic_path, write_bytes
 from .errors import PedsnnError
-from .model.convsnn import ConvSNN
+from .model.registry import build_model
 from .runtime import check_device
 
 # what loading a model needs; best.pt adds the split's hash (what evaluation checks) and the
@@ -142,15 +142,16 @@ def saved_config(state, path):
 
 
 def model_from_checkpoint(state, path, device="cpu", cfg=None):
-    """(model in eval mode on `device`, Config) from a loaded checkpoint dict; `cfg` (default: the
-    saved one) chooses the backend."""
+    """(model in eval mode on `device`, Config) from a loaded checkpoint dict; the model is the one
+    the saved config names (`model`, default convsnn); `cfg` (default: the saved one) chooses the
+    backend."""
     cfg = config_mod.from_dict({"device": str(device)}, base=cfg or saved_config(state, path), source=f"{path}")
     device = check_device(device)
-    model = ConvSNN.from_config(cfg)
+    model = build_model(cfg)
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
-        raise PedsnnError(f"{path}: checkpoint weights do not fit the Conv-SNN ({str(e).splitlines()[0]})") from None
+        raise PedsnnError(f"{path}: checkpoint weights do not fit the {cfg.model} model ({str(e).splitlines()[0]})") from None
     return model.to(device).eval(), cfg
 
 

@@ -1,4 +1,4 @@
-"""Training the Conv-SNN (docs/model.md#training) and `pedsnn train`.
+"""Training the Conv-SNN (docs/model.md#training), or the baseline that `model` names, and `pedsnn train`.
 
 One readable loop, in the paper's Algorithm 1 order:
 
@@ -31,7 +31,8 @@ from .data import manifest as manifest_mod
 from .data.datasets import make_loader, prepare
 from .errors import PedsnnError
 from .evaluate import evaluate_model, format_table, metrics_document, predict
-from .model.convsnn import ConvSNN
+from .model import logreg
+from .model.registry import build_model
 from .runs import (TRAINING_KEYS, RunDir, load_checkpoint, model_from_checkpoint, save_checkpoint, stop_reason,
                    write_history, write_json)
 from .locks import folder_lock
@@ -162,7 +163,12 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     config_mod.save(cfg, run.config)
     manifest_mod.write(prep.manifest, run.manifest)
 
-    model = ConvSNN.from_config(cfg).to(device)
+    if cfg.model == "events-logreg":  # no gradient training: one fit, then the same evaluation
+        if state is None:
+            fit_events_logreg(cfg, prep, run, data_hash, progress, log)
+        return finish(run, prep, cfg, progress=progress, log=log)
+
+    model = build_model(cfg).to(device)
     # fused: one kernel for all parameters (0.5 ms a step instead of 3.9 ms on 2 cores here)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                                   weight_decay=cfg.weight_decay, fused=True)
@@ -229,6 +235,26 @@ def _stopped(history, cfg):
     return stop_reason(history, cfg.epochs, cfg.early_stop_patience, cfg.early_stop_delta)
 
 
+def fit_events_logreg(cfg, prep, run, data_hash, progress=True, log=print):
+    """events-logreg: fit on the training items (JAAD oversampled, not augmented), validate once,
+    and write best.pt, last.pt and history.csv as a one-epoch run would."""
+    t0 = time.time()
+    model = build_model(cfg)
+    weights = prep.class_weights.tolist() if cfg.class_weights else None
+    loss = logreg.fit(model, prep.train, weights, seed=cfg.seed)
+    val = validate(model.to(cfg.device), prep.val, cfg, progress)
+    history = [{"epoch": 1, "loss": loss, **val, "lr": float("nan"), "best": True,
+                "seconds": round(time.time() - t0, 2)}]
+    early = {"best_accuracy": val["val_accuracy"], "best_epoch": 1, "stopped": logreg.FIT_NOTE}
+    best = {"model": model.state_dict(), "config": dataclasses.asdict(cfg), "epoch": 1, "data_hash": data_hash,
+            "val": val}
+    save_checkpoint(best, run.best)
+    save_checkpoint({**best, "optimizer": {}, "scheduler": {}, "early_stop": early, "rng": rng_state(),
+                     "history": history}, run.last)
+    write_history(history, run.history)
+    log(f"events-logreg: train log-loss {loss:.4f}  val acc {val['val_accuracy']:.4f} f1 {val['val_f1']:.4f}")
+
+
 def finish(run, prep, cfg, progress=True, log=print):
     """Evaluate best.pt (no class weights) on the test splits; metrics.json, spike rates, report."""
     best = load_checkpoint(run.best)
@@ -236,7 +262,8 @@ def finish(run, prep, cfg, progress=True, log=print):
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
     doc = metrics_document(cfg, int(best["epoch"]), prep.audit, splits, model.backend)
     write_json(run.metrics, doc)
-    write_json(run.spike_rates, spike_rates_on_test(model, prep.test, cfg))
+    if hasattr(model, "spike_rates"):  # spiking models only
+        write_json(run.spike_rates, spike_rates_on_test(model, prep.test, cfg))
     report.write_run_report(run.root)
     log(format_table(doc))
     log(f"wrote {run.metrics} and {run.report}")

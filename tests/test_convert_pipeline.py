@@ -170,7 +170,9 @@ def test_api_summary_keep_rgb_and_seeded_reproducibility(tmp_path):
     assert a["params"]["size"] == [24, 16] and a["params"]["emulator"]["pos_thres"] == 0.2
     assert a["counts"]["events"] == b["counts"]["events"] > 0
     assert np.array_equal(read_h5(tmp_path / "a" / "events.h5"), read_h5(tmp_path / "b" / "events.h5"))
-    assert sorted(p.name for p in (tmp_path / "a" / "rgb").iterdir())[:2] == ["rgb_000000.jpg", "rgb_000001.jpg"]
+    rgb = sorted((tmp_path / "a" / "rgb").iterdir())  # source frame N beside DVS frame N, 64x64
+    assert [p.name for p in rgb] == sorted(p.name for p in (tmp_path / "a").glob("*.png")) and len(rgb) == 5
+    assert cv2.imread(str(rgb[0])).shape == (64, 64, 3)
     assert [s.name for s in discover(tmp_path, "jaad")] == ["a", "b"]  # rgb/ is not a sequence
     with pytest.raises(TypeError, match="threshold"):
         EmulatorParams(threshold=0.2)

@@ -9,7 +9,8 @@ frames and renders each inter-frame interval; `convert_sequence` writes one sequ
                               events.npz instead (pedsnn.events.formats), for DV and Metavision
     OUT/<name>/{N}-{Y}.png    one SOURCE frame per interval (t_{N-1}, t_N] ({N}.png unlabelled)
     OUT/<name>/manifest.json  the parameters, the emulator version and counts
-    OUT/<name>/rgb/           the resized RGB frames, with keep_rgb
+    OUT/<name>/rgb/{N}-{Y}.png  with keep_rgb: the RGB source frame of each DVS frame, named like it,
+                              at 64x64 (what `input: rgb` reads, pedsnn/data/rgb.py)
 
 The folder is built under a temporary name and renamed when complete, so a folder with a manifest
 is always a whole sequence. Used by `pedsnn convert`, `pedsnn synth` and `pedsnn predict`.
@@ -43,6 +44,7 @@ EVENTS_FORMATS = ("h5", "aedat4", "evt3", "npz")  # the event file a sequence fo
 def events_file_name(events_format):
     """'events.h5', 'events.aedat4', 'events.raw' (EVT3) or 'events.npz'."""
     return "events" + formats.FORMAT_SUFFIX[events_format]
+RGB_SIZE = 64  # keep_rgb: the network's input size, so the RGB frames need no further resizing
 
 
 def default_size(width, height):
@@ -61,8 +63,9 @@ def parse_size(text, what="--size"):
 @dataclasses.dataclass(frozen=True)
 class ConvertParams:
     """What decides a converted sequence. `size`: (W, H) of the emulation and the DVS frames,
-    None for half the input; `seed`: the emulator's (None: fresh randomness); `events_format`:
-    the event file written (EVENTS_FORMATS)."""
+    None for half the input; `seed`: the emulator's (None: fresh randomness); `keep_rgb`: also
+    write each DVS frame's RGB source frame, RGB_SIZE square, as `rgb/<the DVS frame's name>`;
+    `events_format`: the event file written (EVENTS_FORMATS)."""
 
     fps: float
     size: tuple | None = None
@@ -235,8 +238,6 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                              "emulator": dataclasses.asdict(params.emulator), "source": str(what)}
                     writer = event_writer(tmp, params, attrs, events_codec)
                 n_read += 1
-                if params.keep_rgb:
-                    cv2.imwrite(str(tmp / "rgb" / f"rgb_{i:06d}.jpg"), cv2.resize(step.frame, (W, H), interpolation=cv2.INTER_AREA))
                 if step.dvs is not None:
                     writer.add(step.events)
                     counts.append(len(step.events))
@@ -252,6 +253,9 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                             name = f"{i}-{y}.png"
                             n_crossing += y
                         write_png(tmp / name, step.dvs)
+                        if params.keep_rgb:  # DVS frame N covers (t_{N-1}, t_N]: its RGB frame is source frame N
+                            write_png(tmp / "rgb" / name, cv2.resize(step.frame, (RGB_SIZE, RGB_SIZE),
+                                                                     interpolation=cv2.INTER_AREA))
                         frame_numbers.append(i)
                         n_written += 1
                 if progress is not None:

@@ -7,7 +7,7 @@ emulator). Each domain root `OUT/<domain>/` holds sequence folders `seq_NNN/` wi
 
 - `{N}-{Y}.png`: DVS frames (0/127/255) of interval (t_{N-1}, t_N], Y the crossing label of
   source frame N (the `jaad` domain's empty frames are filtered out, leaving gaps in N);
-- `events.h5`, `manifest.json` (from convert), `rgb/rgb_NNNNNN.jpg` (the rendered frames);
+- `events.h5`, `manifest.json` (from convert), `rgb/{N}-{Y}.png` (rendered frame N at 64x64);
 - `scene.json`: what was drawn (behaviour, commitment frame, look, the labelled pedestrian's
   box per frame) and measured event statistics.
 
