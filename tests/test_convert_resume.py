@@ -10,7 +10,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 from helpers import SHARED, need, run_convert
 
 from pedsnn.data.dvspedx import discover

@@ -1,6 +1,5 @@
 """The emulator benchmark's JSON shape (on tiny sizes; the real run is `pedsnn bench emulator`)."""
 
-import pytest
 
 from pedsnn.events import bench
 from helpers import SHARED, need
