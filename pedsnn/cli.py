@@ -21,6 +21,7 @@ COMMANDS = {
     "audit": ("pedsnn.data.audit", "leakage audit of a split manifest or a dataset"),
     "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols -> report"),
     "bench": ("pedsnn.bench", "benchmarks (emulator, train, stream) -> JSON"),
+    "sweep": ("pedsnn.sweep", "many training runs (conditions x seeds) on Ray, with paired statistics"),
     "predict": ("pedsnn.predict", "crossing probability per frame, e.g. streamed from a video"),
 }
 

@@ -38,6 +38,7 @@ class Config:
     split: list[float] = field(default_factory=lambda: [0.70, 0.15, 0.15])
     oversample_jaad: bool = True
     augment: bool = True
+    augment_mode: str = "clip"  # clip (the paper: one draw per clip) | frame (an independent draw per frame)
     flip_p: float = 0.5
     brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
     crop: int = 56
@@ -71,7 +72,8 @@ class Config:
 
 
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
-           "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch")}
+           "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch"),
+           "augment_mode": ("clip", "frame")}
 LEGACY = {"fast": ("backend", {True: "auto", False: "reference"})}  # old key: (new key, value map)
 
 
@@ -167,7 +169,8 @@ HELP = {
     "jaad_split": "JAAD split: protocol, or official (JAAD split_ids lists)",
     "jaad_split_ids": "folder with the official train.txt/val.txt/test.txt", "split": "train/val/test ratios",
     "oversample_jaad": "repeat JAAD training clips k = round(N_carla / N_jaad) times",
-    "augment": "clip-consistent augmentation of JAAD training clips", "flip_p": "horizontal flip probability",
+    "augment": "clip-consistent augmentation of JAAD training clips",
+    "augment_mode": "augmentation draw: clip (one per clip, the paper) or frame (independent per frame)", "flip_p": "horizontal flip probability",
     "brightness": "brightness factor range [lo, hi]", "crop": "crop side before resizing back",
     "tau": "LIF membrane time constant (steps)", "v_th": "LIF threshold", "v_leak": "LIF leak and reset potential",
     "surrogate_scale": "surrogate gradient peak", "backend": "implementation: auto, reference, torch or cpp",

@@ -15,6 +15,7 @@ split:
 - 0.15
 oversample_jaad: true
 augment: true
+augment_mode: clip  # clip (one draw per clip) | frame (independent per frame)
 flip_p: 0.5
 brightness:
 - 0.8

@@ -1,8 +1,10 @@
-"""Clip-consistent augmentation (SPEC §4): one draw per clip, applied identically to all T frames,
-so the frame-to-frame dynamics the LIF neurons integrate stay intact. JAAD training clips only.
+"""Clip-consistent augmentation (docs/data.md): one draw per clip, applied identically to all T
+frames, so the frame-to-frame dynamics the LIF neurons integrate stay intact. JAAD training clips
+only. `augment_mode: frame` (an ablation) draws independently for every frame instead.
 
-Functional: `params = draw(rng, cfg)` then `apply(clip, params)`; the datasets derive `rng` from
-(seed, epoch, item) so a clip's augmentation does not depend on worker count or order.
+Functional: `params = draw(rng, cfg)` then `apply(clip, params)`; `augment_clip` derives the rng
+from (seed, epoch, item) -- and the frame index in frame mode -- so a clip's augmentation does not
+depend on worker count or order.
 """
 
 from dataclasses import dataclass
@@ -45,3 +47,12 @@ def apply(clip: np.ndarray, p: AugParams) -> np.ndarray:
         x = x[..., rows[:, None], cols[None, :]]
     x = np.clip(x * np.float32(p.brightness), 0.0, 1.0)
     return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def augment_clip(clip: np.ndarray, cfg, seed: int, epoch: int, item: int) -> np.ndarray:
+    """The training augmentation of one clip [T, H, W]: one draw from (seed, epoch, item) for the
+    whole clip (`augment_mode: clip`), or one draw from (seed, epoch, item, frame) per frame (`frame`)."""
+    if getattr(cfg, "augment_mode", "clip") == "clip":
+        return apply(clip, draw(np.random.default_rng([seed, epoch, item]), cfg))
+    return np.stack([apply(frame, draw(np.random.default_rng([seed, epoch, item, t]), cfg))
+                     for t, frame in enumerate(clip)])

@@ -100,8 +100,7 @@ class TrainDataset(ClipDataset):
     def get(self, epoch: int, item: int):
         x = self._clip(item)
         if self.augment_mask[item]:
-            params = augment.draw(np.random.default_rng([self.seed, epoch, item]), self.cfg)
-            x = augment.apply(x, params)
+            x = augment.augment_clip(x, self.cfg, self.seed, epoch, item)
         return self._item(x, item)
 
     def __getitem__(self, i):
@@ -222,6 +221,7 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
         "class_counts": [int(counts[0]), int(counts[1])],
         "class_weights": [float(w) for w in weights],
         "augment_jaad": bool(cfg.augment),
+        "augment_mode": cfg.augment_mode,
         "max_train_clips": cfg.max_train_clips,
     }
     return Prepared(
