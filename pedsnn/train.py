@@ -12,10 +12,18 @@ Resuming: `last.pt` holds model, optimizer, scheduler, early-stopping state, RNG
 and the epoch, and is replaced atomically after every epoch, so a kill loses at most the epoch in
 progress. The data order and augmentation of epoch e depend only on (seed, e), so a resumed run
 ends with exactly the weights of an uninterrupted one.
+
+Data-parallel (`torchrun --nproc_per_node=N -m pedsnn train ...`, gloo on CPU, NCCL on CUDA): each
+rank takes every N-th item of the one-process epoch order with batch_size / N clips a step, so a
+step sees the same global batch as one process; DistributedDataParallel averages the gradients.
+BN statistics stay per rank (SyncBatchNorm refuses CPU modules); rank 0 validates (and tells the
+others the result, so learning-rate schedule and early stopping agree), writes every file and
+evaluates; the others wait at a barrier.
 """
 
 import dataclasses
 import math
+import os
 import random
 import sys
 import time
@@ -72,6 +80,41 @@ def _check_resume(cfg, state, path):
                           f"use another --out or the run's config.yaml")
 
 
+# ---------------------------------------------------------------- data-parallel (torchrun)
+
+def distributed_world():
+    """(rank, world size) from torchrun's environment; (0, 1) in a plain process."""
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+
+
+def init_distributed(device):
+    """Join torchrun's process group (nccl on CUDA, gloo on CPU); returns this rank's device."""
+    import torch.distributed as dist
+
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return device
+
+
+def data_parallel(model, device):
+    """DistributedDataParallel with per-rank BN buffers (no broadcast of rank 0's running stats)."""
+    from torch.nn.parallel import DistributedDataParallel
+
+    ids = [device.index] if device.type == "cuda" else None
+    return DistributedDataParallel(model, device_ids=ids, broadcast_buffers=False)
+
+
+def _broadcast(obj):
+    import torch.distributed as dist
+
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
 # ---------------------------------------------------------------- one epoch
 
 def class_weighted_loss(weight, norm="weights"):
@@ -122,6 +165,32 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     that already finished is only re-evaluated. Nothing in `run_dir` is rewritten before the
     config and the data are known to match the run being resumed.
     """
+    rank, world = distributed_world()
+    if world > 1:
+        return _train_distributed(cfg, run_dir, resume, progress and rank == 0, log if rank == 0 else _quiet,
+                                  rank, world)
+    return _train(cfg, run_dir, resume, progress, log)
+
+
+def _quiet(*_args, **_kw):
+    pass
+
+
+def _train_distributed(cfg, run_dir, resume, progress, log, rank, world):
+    import torch.distributed as dist
+
+    if cfg.batch_size % world:
+        raise PedsnnError(f"batch_size {cfg.batch_size}: must be a multiple of the {world} torchrun processes")
+    device = init_distributed(check_device(cfg.device))
+    try:
+        doc = _train(cfg, run_dir, resume, progress, log, rank, world, device)
+        dist.barrier()  # the others wait for rank 0's evaluation and files
+        return doc
+    finally:
+        dist.destroy_process_group()
+
+
+def _train(cfg, run_dir, resume, progress, log, rank=0, world=1, device=None):
     run = RunDir(run_dir)
     state = None
     if resume and run.last.exists():
@@ -130,7 +199,7 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     elif not resume and (run.last.exists() or run.best.exists()):
         raise PedsnnError(f"{run.root}: already holds a run (last.pt); pass --resume to continue it "
                           f"or choose another --out")
-    device = check_device(cfg.device)
+    device = device or check_device(cfg.device)
     set_threads(cfg.threads)
     seed_everything(cfg.seed)
 
@@ -142,9 +211,10 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
     if len(prep.train) == 0 or len(prep.val) == 0:
         raise PedsnnError(f"{run.root}: no training or validation clips (train {len(prep.train)}, "
                           f"val {len(prep.val)}); give more or longer sequences")
-    run.root.mkdir(parents=True, exist_ok=True)
-    config_mod.save(cfg, run.config)
-    manifest_mod.write(prep.manifest, run.manifest)
+    if rank == 0:  # rank 0 alone writes the run folder
+        run.root.mkdir(parents=True, exist_ok=True)
+        config_mod.save(cfg, run.config)
+        manifest_mod.write(prep.manifest, run.manifest)
 
     model = ConvSNN.from_config(cfg).to(device)
     # fused: one kernel for all parameters (0.5 ms a step instead of 3.9 ms on 2 cores here)
@@ -164,19 +234,25 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
         early["stopped"] = _stopped(history, cfg)  # e.g. None again when resumed with a larger --epochs
         set_rng_state(state["rng"])
         log(f"resuming {run.root} after epoch {state['epoch']}" + (f" ({early['stopped']})" if early["stopped"] else ""))
-    log(f"backend: {model.backend}")
+    log(f"backend: {model.backend}" + (f", {world} data-parallel processes" if world > 1 else ""))
+    net = data_parallel(model, device) if world > 1 else model
 
     # loaders built once: their worker processes persist; the sampler reads the epoch at iteration
-    train_loader = make_loader(prep.train, cfg.batch_size, shuffle=True, seed=cfg.seed, workers=cfg.workers, epoch=start)
-    val_loader = make_loader(prep.val, cfg.batch_size, shuffle=False, seed=cfg.seed, workers=cfg.workers)
+    train_loader = make_loader(prep.train, cfg.batch_size // world, shuffle=True, seed=cfg.seed, workers=cfg.workers,
+                               epoch=start, rank=rank, world=world)
+    val_loader = (make_loader(prep.val, cfg.batch_size, shuffle=False, seed=cfg.seed, workers=cfg.workers)
+                  if rank == 0 else None)
     for epoch in range(start, cfg.epochs + 1):
         if early["stopped"]:
             break
         t0 = time.time()
         prep.train.set_epoch(epoch)  # order, subsample and augmentation of this epoch: from (seed, epoch)
         lr = optimizer.param_groups[0]["lr"]  # the rate this epoch trained with
-        loss = train_one_epoch(model, train_loader, optimizer, loss_fn, cfg, epoch, progress)
-        val = validate(model, val_loader, cfg, progress)
+        loss = train_one_epoch(net, train_loader, optimizer, loss_fn, cfg, epoch, progress)
+        if world == 1:
+            val = validate(model, val_loader, cfg, progress)
+        else:  # rank 0's validation, for every rank; the loss is rank 0's shard's
+            val = _broadcast(validate(model, val_loader, cfg, progress) if rank == 0 else None)
         scheduler.step(val["val_accuracy"])
         improved = val["val_accuracy"] > early["best_accuracy"] + cfg.early_stop_delta
         if improved:
@@ -187,11 +263,12 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
         ckpt = {"model": model.state_dict(), "config": dataclasses.asdict(cfg), "epoch": epoch,
                 "data_hash": data_hash, "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
                 "early_stop": dict(early), "rng": rng_state(), "history": history}
-        if improved:  # best before last: a kill in between re-runs this epoch and rewrites best.pt
+        if rank == 0 and improved:  # best before last: a kill in between re-runs this epoch and rewrites best.pt
             save_checkpoint({"model": ckpt["model"], "config": ckpt["config"], "epoch": epoch,
                              "data_hash": data_hash, "val": val}, run.best)
-        save_checkpoint(ckpt, run.last)
-        write_history(history, run.history)
+        if rank == 0:
+            save_checkpoint(ckpt, run.last)
+            write_history(history, run.history)
         log(f"epoch {epoch:2d}  loss {loss:.4f}  val acc {val['val_accuracy']:.4f} f1 {val['val_f1']:.4f} "
             f"p {val['val_precision']:.4f} r {val['val_recall']:.4f}  lr {lr:.2e}  "
             f"{history[-1]['seconds']:.0f}s" + ("  *best" if improved else ""))
@@ -200,6 +277,8 @@ def train(cfg, run_dir, resume=False, progress=True, log=print):
         log(f"training finished: {early['stopped']}; best epoch {early['best_epoch']} "
             f"(val acc {early['best_accuracy']:.4f})")
 
+    if rank != 0:
+        return None
     return finish(run, prep, cfg, progress=progress, log=log)
 
 

@@ -112,11 +112,12 @@ class TrainDataset(ClipDataset):
 class EpochSampler(Sampler):
     """Seeded order per epoch; for a TrainDataset yields (epoch, item) read at iteration time."""
 
-    def __init__(self, dataset, shuffle: bool, seed: int, epoch: int = 0):
+    def __init__(self, dataset, shuffle: bool, seed: int, epoch: int = 0, rank: int = 0, world: int = 1):
         self.dataset, self.shuffle, self.seed, self.epoch = dataset, shuffle, seed, epoch
+        self.rank, self.world = rank, world
 
     def __len__(self):
-        return len(self.dataset)
+        return len(self.dataset) // self.world if self.world > 1 else len(self.dataset)
 
     def __iter__(self):
         e = getattr(self.dataset, "epoch", self.epoch)
@@ -124,6 +125,11 @@ class EpochSampler(Sampler):
         items = self.dataset.epoch_items(e) if train else np.arange(len(self.dataset))
         if self.shuffle:
             items = items[np.random.default_rng([self.seed, e]).permutation(len(items))]
+        if self.world > 1:
+            # data-parallel shard of the one-process order: rank r takes positions r, r + world, ...
+            # of the first world * floor(n / world) items (no padding duplicates; the last
+            # n mod world items of this epoch's order are left out, so every rank takes as many steps)
+            items = items[: len(items) - len(items) % self.world][self.rank :: self.world]
         if not train:
             self.epoch += 1
             return iter(items.tolist())
@@ -134,8 +140,10 @@ def _worker_init(_):
     torch.set_num_threads(1)  # one thread per worker: workers x threads must not oversubscribe
 
 
-def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int, epoch: int = 0) -> DataLoader:
+def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int, epoch: int = 0,
+                rank: int = 0, world: int = 1) -> DataLoader:
     """Seeded DataLoader; worker processes (one torch thread each) persist across epochs.
+    With world > 1, this rank's shard of the order (see EpochSampler).
 
     For the training set call `dataset.set_epoch(e)` before iterating each epoch (or build the
     loader with `epoch=e`); the order and augmentations then depend only on (seed, epoch).
@@ -147,7 +155,7 @@ def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int
     return DataLoader(
         dataset,
         batch_size=batch_size,
-        sampler=EpochSampler(dataset, shuffle, seed, epoch),
+        sampler=EpochSampler(dataset, shuffle, seed, epoch, rank, world),
         num_workers=workers,
         worker_init_fn=_worker_init if workers > 0 else None,
         persistent_workers=workers > 0,
