@@ -273,6 +273,42 @@ def run_jobs(jobs, workers=1, show_progress=None):
         pool.join()
 
 
+def _ray_run(job):
+    _worker_init()  # Ray sets OMP_NUM_THREADS to the task's num_cpus (1) itself
+    return _worker_run(job)
+
+
+def run_jobs_ray(jobs, address=None, show_progress=None):
+    """As run_jobs, with each sequence a Ray task (one CPU) running the same `run_job`; on the Ray
+    runtime already initialised, else on a local one (the machine's CPUs) or the cluster at
+    `address`, started and shut down here. Inputs and OUT must be at the same paths on every worker."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": os.cpu_count()}
+        ray.init(include_dashboard=False, log_to_driver=False, **kw)
+    task = ray.remote(num_cpus=1, max_retries=0)(_ray_run)
+    pending = {}
+    try:
+        pending = {task.remote(job): job["name"] for job in jobs}
+        with tqdm(total=len(jobs), unit="seq", desc="convert (ray)", disable=show_progress is False or None) as bar:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    pending.pop(ref)
+                    name, manifest, error = ray.get(ref)
+                    if error:
+                        raise PedsnnError(error)
+                    bar.update(1)
+                    yield name, manifest
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
 # ---------------------------------------------------------------------------------------------
 # CLI
 
@@ -302,6 +338,8 @@ def add_arguments(p):
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
+    p.add_argument("--ray", action="store_true", help="one Ray task per sequence (a local Ray runtime, or --address)")
+    p.add_argument("--address", help="with --ray: join this Ray cluster (inputs and output must be at the same paths there)")
     p.add_argument("--overwrite", action="store_true", help="replace finished sequences, also ones made with other parameters")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -321,7 +359,11 @@ def main(args):
         tqdm.write(f"{n_done} of {len(jobs)} sequences already converted with these parameters: skipped")
     started = time.perf_counter()
     frames = events = 0
-    for name, m in run_jobs(todo, args.workers, show_progress=not args.no_progress):
+    if args.ray or args.address:
+        results = run_jobs_ray(todo, args.address, show_progress=not args.no_progress) if todo else iter(())
+    else:
+        results = run_jobs(todo, args.workers, show_progress=not args.no_progress)
+    for name, m in results:
         c = m["counts"]
         frames += c["source_frames"]
         events += c["events"]
