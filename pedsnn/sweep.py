@@ -503,6 +503,7 @@ def main(args):
         sweep = ablation_sweep(args.out)
     else:
         sweep = load_sweep(args.sweep)
+    check_out_dir(args.out, sweep, args.overwrite)  # refuse another sweep's DIR before starting Ray
     t0 = time.time()
     ray = start_ray(args.address)
     try:
