@@ -12,3 +12,6 @@ PY=${PYTHON:-python3}
 # camera files (faery, LGPL-3.0) and the Tonic cross-check (a test dependency only); the torch pin
 # in the same command keeps pip from pulling another torch
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" faery==0.7.1 tonic==1.7.0
+# Ray: `pedsnn sweep` and `pedsnn convert --ray` (imported only there); the torch pin keeps pip from
+# replacing torch
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" "ray==2.60.0"

@@ -39,6 +39,7 @@ class Config:
     split: list[float] = field(default_factory=lambda: [0.70, 0.15, 0.15])
     oversample_jaad: bool = True
     augment: bool = True
+    augment_mode: str = "clip"  # clip (the paper: one draw per clip) | frame (an independent draw per frame)
     flip_p: float = 0.5
     brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
     crop: int = 56
@@ -75,7 +76,8 @@ class Config:
 
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
            "model": ("convsnn", "convann", "rgbcnn", "events-logreg"), "input": ("dvs", "rgb"),
-           "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch")}
+           "backend": ("auto", "reference", "torch", "cpp"), "loss_norm": ("weights", "batch"),
+           "augment_mode": ("clip", "frame")}
 # the input each model reads (pedsnn.model.registry builds them)
 MODEL_INPUTS = {"convsnn": "dvs", "convann": "dvs", "rgbcnn": "rgb", "events-logreg": "dvs"}
 LEGACY = {"fast": ("backend", {True: "auto", False: "reference"})}  # old key: (new key, value map)
@@ -208,7 +210,8 @@ HELP = {
     "jaad_split": "JAAD split: protocol, or official (JAAD split_ids lists)",
     "jaad_split_ids": "folder with the official train.txt/val.txt/test.txt", "split": "train/val/test ratios",
     "oversample_jaad": "repeat JAAD training clips k = round(N_carla / N_jaad) times",
-    "augment": "clip-consistent augmentation of JAAD training clips", "flip_p": "horizontal flip probability",
+    "augment": "clip-consistent augmentation of JAAD training clips",
+    "augment_mode": "augmentation draw: clip (one per clip, the paper) or frame (independent per frame)", "flip_p": "horizontal flip probability",
     "brightness": "brightness factor range [lo, hi]", "crop": "crop side before resizing back",
     "model": "network: convsnn (the paper's), convann, rgbcnn or events-logreg (docs/model.md)",
     "input": "frames the model reads: dvs, or rgb (the RGB frames beside them; rgbcnn)",
