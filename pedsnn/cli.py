@@ -17,12 +17,14 @@ from .failures import error_line
 
 COMMANDS = {
     "convert": ("pedsnn.convert", "RGB video / frame folder / JAAD root -> DVS events and DVS-PedX frames"),
+    "frames": ("pedsnn.frames", "event-camera recording (.raw, .aedat4, .dat, .es, ...) -> DVS-PedX frames"),
     "synth": ("pedsnn.synth", "write the embedded three-domain demo dataset"),
     "train": ("pedsnn.train", "train the Conv-SNN from a config"),
     "evaluate": ("pedsnn.evaluate", "evaluate a checkpoint on the test splits"),
     "audit": ("pedsnn.data.audit", "leakage audit of a split manifest or a dataset"),
     "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols -> report"),
     "bench": ("pedsnn.bench", "benchmarks (emulator, train, stream) -> JSON"),
+    "sweep": ("pedsnn.sweep", "many training runs (conditions x seeds) on Ray, with paired statistics"),
     "predict": ("pedsnn.predict", "crossing probability per frame, e.g. streamed from a video"),
     "export": ("pedsnn.export", "a trained model as ONNX or NIR (neuromorphic hardware)"),
 }

@@ -39,10 +39,13 @@ class Config:
     split: list[float] = field(default_factory=lambda: [0.70, 0.15, 0.15])
     oversample_jaad: bool = True
     augment: bool = True
+    augment_mode: str = "clip"  # clip (the paper: one draw per clip) | frame (an independent draw per frame)
     flip_p: float = 0.5
     brightness: list[float] = field(default_factory=lambda: [0.8, 1.2])
     crop: int = 56
-    # model
+    # model: which network (docs/model.md) and which frames it reads (DVS frames or the RGB beside them)
+    model: str = "convsnn"  # convsnn | convann | rgbcnn | events-logreg
+    input: str = "dvs"  # dvs | rgb
     tau: float = 2.0
     v_th: float = 0.5
     v_leak: float = 0.0
@@ -73,7 +76,11 @@ class Config:
 
 
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
-           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "loss_norm": ("weights", "batch")}
+           "model": ("convsnn", "convann", "rgbcnn", "events-logreg"), "input": ("dvs", "rgb"),
+           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "loss_norm": ("weights", "batch"),
+           "augment_mode": ("clip", "frame")}
+# the input each model reads (pedsnn.model.registry builds them)
+MODEL_INPUTS = {"convsnn": "dvs", "convann": "dvs", "rgbcnn": "rgb", "events-logreg": "dvs"}
 LEGACY = {"fast": ("backend", {True: "auto", False: "reference"})}  # old key: (new key, value map)
 
 
@@ -114,6 +121,13 @@ def validate(cfg: Config) -> Config:
     for k, choices in CHOICES.items():
         if choices and getattr(cfg, k) not in choices:
             raise PedsnnError(f"config key '{k}': must be one of {', '.join(choices)}, got {getattr(cfg, k)!r}")
+    if MODEL_INPUTS[cfg.model] != cfg.input:
+        need = MODEL_INPUTS[cfg.model]
+        raise PedsnnError(f"config key 'input': model {cfg.model} reads {need} frames, got input {cfg.input!r}; "
+                          f"pass --input {need}")
+    if cfg.pool != "max" and cfg.model != "convsnn":
+        raise PedsnnError(f"config key 'pool': {cfg.pool} pooling is a convsnn option, model {cfg.model} max-pools; "
+                          "drop --pool or use --model convsnn")
     if len(cfg.split) != 3 or any(s <= 0 for s in cfg.split) or abs(sum(cfg.split) - 1) > 1e-6:
         raise PedsnnError(f"config key 'split': three positive ratios summing to 1, got {cfg.split}")
     for k in ("T", "stride", "frame_size", "epochs", "batch_size"):
@@ -200,11 +214,14 @@ HELP = {
     "jaad_split": "JAAD split: protocol, or official (JAAD split_ids lists)",
     "jaad_split_ids": "folder with the official train.txt/val.txt/test.txt", "split": "train/val/test ratios",
     "oversample_jaad": "repeat JAAD training clips k = round(N_carla / N_jaad) times",
-    "augment": "clip-consistent augmentation of JAAD training clips", "flip_p": "horizontal flip probability",
+    "augment": "clip-consistent augmentation of JAAD training clips",
+    "augment_mode": "augmentation draw: clip (one per clip, the paper) or frame (independent per frame)", "flip_p": "horizontal flip probability",
     "brightness": "brightness factor range [lo, hi]", "crop": "crop side before resizing back",
+    "model": "network: convsnn (the paper's), convann, rgbcnn or events-logreg (docs/model.md)",
+    "input": "frames the model reads: dvs, or rgb (the RGB frames beside them; rgbcnn)",
     "tau": "LIF membrane time constant (steps)", "v_th": "LIF threshold", "v_leak": "LIF leak and reset potential",
     "surrogate_scale": "surrogate gradient peak", "backend": "implementation: auto, reference, torch or cpp",
-    "pool": "2x2 pooling: max (the paper's) or avg (exportable to NIR; runs the torch backend)",
+    "pool": "convsnn's 2x2 pooling: max (the paper's) or avg (exportable to NIR; runs the torch backend)",
     "epochs": "maximum epochs", "batch_size": "clips per batch", "lr": "AdamW learning rate",
     "betas": "AdamW betas [b1, b2]", "eps": "AdamW epsilon", "weight_decay": "AdamW weight decay",
     "grad_clip": "gradient-norm clip", "class_weights": "weight the loss by w_c = N / (2 N_c)",

@@ -2,7 +2,8 @@
 
 This module is the command: it turns the input into one job per sequence, decides which are done,
 and runs the others in worker processes. What a job computes is `pedsnn.events.convert`
-(`convert_sequence`): per sequence, `OUT/<name>/` holds `events.h5` (v2e layout), one SOURCE frame
+(`convert_sequence`): per sequence, `OUT/<name>/` holds `events.h5` (v2e layout; or with
+`--events-format aedat4|evt3|npz` events.aedat4 / events.raw / events.npz), one SOURCE frame
 per inter-frame interval named `{N}-{Y}.png` (labelled) or `{N}.png`, and `manifest.json`. A re-run
 skips finished sequences (a killed conversion resumes) and refuses one made with other parameters
 unless `--overwrite`.
@@ -31,7 +32,7 @@ from tqdm import tqdm
 
 from .data import jaad
 from .errors import DataWarning, PedsnnError
-from .events.convert import (ConvertParams, convert_sequence, damaged_files, parse_size, read_manifest,
+from .events.convert import (EVENTS_FORMATS, ConvertParams, convert_sequence, damaged_files, parse_size, read_manifest,
                              written_by_pedsnn)
 from .events.emulate import MODELS, EmulatorParams
 from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
@@ -168,7 +169,8 @@ def plan_jobs(args):
     emulator = emulator_params(args)
     jobs = []
     for name, src, labels, labels_info in entries:
-        params = ConvertParams(src.fps, size, emulator, sequence_seed(args.seed, name), empty_filter, args.keep_rgb)
+        params = ConvertParams(src.fps, size, emulator, sequence_seed(args.seed, name), empty_filter, args.keep_rgb,
+                               args.events_format)
         params = params.for_input(src.width, src.height)
         extra = {"max_frames": src.max_frames, "on_corrupt": src.on_corrupt}
         jobs.append(dict(name=name, source=src, labels=labels, labels_info=labels_info, params=params,
@@ -292,6 +294,42 @@ def run_jobs(jobs, workers=1, show_progress=None):
         pool.join()
 
 
+def _ray_run(job):
+    _worker_init()  # Ray sets OMP_NUM_THREADS to the task's num_cpus (1) itself
+    return _worker_run(job)
+
+
+def run_jobs_ray(jobs, address=None, show_progress=None):
+    """As run_jobs, with each sequence a Ray task (one CPU) running the same `run_job`; on the Ray
+    runtime already initialised, else on a local one (the machine's CPUs) or the cluster at
+    `address`, started and shut down here. Inputs and OUT must be at the same paths on every worker."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": os.cpu_count()}
+        ray.init(include_dashboard=False, log_to_driver=False, **kw)
+    task = ray.remote(num_cpus=1, max_retries=0)(_ray_run)
+    pending = {}
+    try:
+        pending = {task.remote(job): job["name"] for job in jobs}
+        with tqdm(total=len(jobs), unit="seq", desc="convert (ray)", disable=show_progress is False or None) as bar:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    pending.pop(ref)
+                    name, manifest, error = ray.get(ref)
+                    if error:
+                        raise PedsnnError(error)
+                    bar.update(1)
+                    yield name, manifest
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
 # ---------------------------------------------------------------------------------------------
 # CLI
 
@@ -315,9 +353,12 @@ def add_arguments(p):
                    help="v2e (default: what v2e computes) or paper (the paper's literal formulas, for ablations)")
     p.add_argument("--seed", type=int, default=0, help="emulator seed; each sequence derives its own from it (default 0)")
     p.add_argument("--empty-filter", action=argparse.BooleanOptionalAction, default=None,
-                   help="drop near-empty DVS frames (docs/emulator.md#empty-frame-filter); default: on for a JAAD "
+                   help="drop near-empty DVS frames (docs/emulator.md#empty-filter); default: on for a JAAD "
                         "root (the paper's pipeline), off for other inputs")
-    p.add_argument("--keep-rgb", action="store_true", help="also write the resized RGB frames to <name>/rgb/")
+    p.add_argument("--events-format", choices=EVENTS_FORMATS, default="h5",
+                   help="the event file: h5 (default: v2e's layout, events.h5), aedat4 (iniVation DV), evt3 "
+                        "(Prophesee Metavision, events.raw) or npz")
+    p.add_argument("--keep-rgb", action="store_true", help="also write the RGB source frame of each DVS frame at 64x64 as <name>/rgb/{N}-{Y}.png (input: rgb)")
     p.add_argument("--on-corrupt", choices=("stop", "skip"), default="stop", help="a frame that cannot be decoded: stop (default) or leave it out")
     p.add_argument("--max-frames", type=int, help="convert only the first N frames of each video")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
@@ -326,6 +367,8 @@ def add_arguments(p):
                         "about 2x larger; readers need `import hdf5plugin`)")
     p.add_argument("--emulator-threads", type=int, choices=(1, 2), default=1,
                    help="2: draw each sequence's noise in a second thread (same events; for fewer sequences than cores)")
+    p.add_argument("--ray", action="store_true", help="one Ray task per sequence (a local Ray runtime, or --address)")
+    p.add_argument("--address", help="with --ray: join this Ray cluster (inputs and output must be at the same paths there)")
     p.add_argument("--overwrite", action="store_true", help="replace finished sequences, also ones made with other parameters")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -351,7 +394,11 @@ def _convert(args):
         tqdm.write(f"{n_done} of {len(jobs)} sequences already converted with these parameters: skipped")
     started = time.perf_counter()
     frames = events = 0
-    for name, m in run_jobs(todo, args.workers, show_progress=not args.no_progress):
+    if args.ray or args.address:
+        results = run_jobs_ray(todo, args.address, show_progress=not args.no_progress) if todo else iter(())
+    else:
+        results = run_jobs(todo, args.workers, show_progress=not args.no_progress)
+    for name, m in results:
         c = m["counts"]
         frames += c["source_frames"]
         events += c["events"]

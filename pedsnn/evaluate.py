@@ -3,11 +3,12 @@
 The best checkpoint is evaluated without class weights: the class weights only shape the training
 loss; predictions are argmax(logits) and scores are softmax probabilities of the crossing class.
 
-metrics.json: `protocol`, `best_epoch`, `backend` (the implementation that ran, model/backend.py),
-`leakage` (the split's audit), `energy` (an estimate of the synaptic operations and their energy
-against the same network run as an ANN, model/energy.py) and `splits`, one entry per test split
+metrics.json: `protocol`, `model` (the config's), `best_epoch`, `backend` (the implementation that ran,
+model/backend.py), `leakage` (the split's audit), for the Conv-SNN `energy` (an estimate of the
+synaptic operations and their energy against the same network run as an ANN, model/energy.py) and
+`splits`, one entry per test split
 `jaad`, `carla_normal`, `carla_adverse`, `combined`:
-    n, n_sequences, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc,
+    n (clips), n_sequences, accuracy, f1, precision, recall (crossing class = 1), balanced_accuracy, roc_auc,
     pr_auc, majority_baseline, confusion [[tn, fp], [fn, tp]], ci95 {metric: [lo, hi] for each of them}
 plus `absent` (bool) and `notes` ({metric: why it is null or a fallback}).
 
@@ -208,6 +209,7 @@ def metrics_document(cfg, best_epoch, audit, splits, backend, energy=None):
     (model/energy.py) under "energy" when given."""
     doc = {
         "protocol": cfg.protocol,
+        "model": cfg.model,
         "best_epoch": best_epoch,
         "backend": backend,
         "leakage": {k: float(audit[k]) for k in manifest_mod.LEAKAGE},
@@ -220,8 +222,9 @@ def metrics_document(cfg, best_epoch, audit, splits, backend, energy=None):
 
 def format_table(doc):
     """Plain-text summary of a metrics document, for the terminal."""
-    lines = [f"protocol {doc['protocol']}, best epoch {doc['best_epoch']}",
-             f"{'split':<14} {'n':>6} {'acc':>7} {'f1':>7} {'prec':>7} {'rec':>7} {'bal':>7} "
+    leaky = " (leaky: clip-level split)" if doc["protocol"] == "paper" else ""
+    lines = [f"protocol {doc['protocol']}{leaky}, best epoch {doc['best_epoch']}; CI: 95 %, bootstrap over test sequences",
+             f"{'split':<14} {'clips':>6} {'seqs':>5} {'acc':>7} {'f1':>7} {'prec':>7} {'rec':>7} {'bal':>7} "
              f"{'auc':>7} {'major':>7}  acc 95% CI"]
     fmt = lambda v: f"{v:7.4f}" if isinstance(v, float) else f"{'-':>7}"  # noqa: E731
     for name in TEST_SPLITS:
@@ -230,7 +233,7 @@ def format_table(doc):
             lines.append(f"{name:<14} {'absent':>6}")
             continue
         ci = m["ci95"]["accuracy"]
-        lines.append(f"{name:<14} {m['n']:>6} " + " ".join(fmt(m[k]) for k in (
+        lines.append(f"{name:<14} {m['n']:>6} {m['n_sequences']:>5} " + " ".join(fmt(m[k]) for k in (
             "accuracy", "f1", "precision", "recall", "balanced_accuracy", "roc_auc", "majority_baseline"))
             + f"  [{ci[0]:.3f}, {ci[1]:.3f}]")
     return "\n".join(lines)

@@ -21,6 +21,9 @@ def add_arguments(p):
 
 def main(args):
     model, cfg = load_model(args.checkpoint)
+    if cfg.model != "convsnn":
+        raise PedsnnError(f"{args.checkpoint}: export takes a Conv-SNN checkpoint (model convsnn), this one is "
+                          f"model {cfg.model}")
     T = args.T or cfg.T
     if T < 1:
         raise PedsnnError(f"--T: must be >= 1, got {T}")

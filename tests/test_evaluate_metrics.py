@@ -91,7 +91,7 @@ def test_metrics_document_has_the_issue_2_shape_and_records_the_backend():
              "test_clips_adjacent_to_train": 0.0, "extra": 1}
     splits = {s: absent_split("none") for s in SPLITS}
     doc = metrics_document(cfg, 3, audit, splits, "torch")
-    assert set(doc) == {"protocol", "best_epoch", "backend", "leakage", "splits"}
+    assert set(doc) == {"protocol", "model", "best_epoch", "backend", "leakage", "splits"}
     assert doc["protocol"] == "grouped" and doc["best_epoch"] == 3 and doc["backend"] == "torch"
     assert set(doc["leakage"]) == {"test_clips_from_train_sequences", "test_clips_sharing_frames_with_train",
                                    "test_clips_adjacent_to_train"}

@@ -16,8 +16,8 @@ from test_model_equivalence import clips, randomised_model
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def save_checkpoint(model, path, **cfg):
-    state = {"model": model.float().state_dict(), "config": dataclasses.asdict(config.from_dict(cfg)), "epoch": 1}
+def save_checkpoint(net, path, **cfg):
+    state = {"model": net.float().state_dict(), "config": dataclasses.asdict(config.from_dict(cfg)), "epoch": 1}
     runs.save_checkpoint(state, path)
     return path
 
@@ -196,3 +196,14 @@ def test_max_pool_checkpoint_gets_a_one_line_error_for_nir(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no max pooling" in err and "--pool avg" in err and "best.pt" in err
     assert not (tmp_path / "m.nir").exists()
+
+
+def test_a_checkpoint_of_another_model_gets_a_one_line_error(tmp_path, capsys):
+    from pedsnn.model.registry import build_model
+
+    cfg = config.from_dict({"model": "convann"})
+    ckpt = save_checkpoint(build_model(cfg), tmp_path / "best.pt", model="convann")
+    assert cli(["export", str(ckpt), "--format", "onnx", "--out", str(tmp_path / "m.onnx")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "model convsnn" in err and "convann" in err
+    assert not (tmp_path / "m.onnx").exists()

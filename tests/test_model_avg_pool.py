@@ -56,3 +56,5 @@ def test_pool_config_key_reaches_the_model_and_is_checked():
     assert ConvSNN.from_config(config.from_dict({"pool": "avg"})).pool == "avg"
     with pytest.raises(PedsnnError, match="'pool'"):
         config.from_dict({"pool": "min"})
+    with pytest.raises(PedsnnError, match="'pool': avg pooling is a convsnn option"):
+        config.from_dict({"pool": "avg", "model": "convann"})

@@ -59,6 +59,14 @@ def test_estimate_of_a_model_uses_its_recorded_spikes():
     assert e["layers"]["fc_out"]["snn_ops"] == pytest.approx(rates["lif_fc"] * 3 * 256 * 2)
 
 
+def test_a_model_without_spikes_has_no_energy_block():
+    from pedsnn import config
+    from pedsnn.model.registry import build_model
+
+    cfg = config.from_dict({"model": "convann"})
+    assert energy.estimate_on_test(build_model(cfg), {"jaad": [(torch.zeros(9, 1, 64, 64), 0)]}, cfg) is None
+
+
 def test_a_run_of_an_avg_pool_model_records_torch_and_the_energy_estimate(tmp_path):
     # the C++ kernels pool by max only: `auto` resolves to torch for an avg-pool model, and
     # metrics.json (train's and evaluate's) says so; both carry the energy block, the report its table

@@ -26,9 +26,9 @@ def write_sequence(folder, n_frames, crossing, rng, rgb=False):
         cv2.imwrite(str(folder / f"{i}-{label}.png"), img)
         if rgb:
             (folder / "rgb").mkdir(exist_ok=True)
-            col = np.full((48, 64, 3), 90, np.uint8)
-            cv2.rectangle(col, (x, y // 2), (x + 10, y // 2 + 14), (40, 40, 220), -1)
-            cv2.imwrite(str(folder / "rgb" / f"rgb_{i:06d}.jpg"), col)
+            col = np.full((64, 64, 3), 90, np.uint8)  # as `convert --keep-rgb` writes them
+            cv2.rectangle(col, (x, y), (x + 10, y + 18), (40, 40, 220), -1)
+            cv2.imwrite(str(folder / "rgb" / f"{i}-{label}.png"), col)
 
 
 def write_dataset(root, n_seq=6, n_frames=21, seed=0, rgb=False, domains=DOMAINS):

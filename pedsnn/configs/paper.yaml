@@ -15,11 +15,14 @@ split:
 - 0.15
 oversample_jaad: true
 augment: true
+augment_mode: clip  # clip (one draw per clip) | frame (independent per frame)
 flip_p: 0.5
 brightness:
 - 0.8
 - 1.2
 crop: 56
+model: convsnn
+input: dvs
 tau: 2.0
 v_th: 0.5
 v_leak: 0.0

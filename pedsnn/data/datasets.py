@@ -20,6 +20,7 @@ from . import augment, cache, dvspedx
 from . import manifest as manifest_mod
 from . import splits as splits_mod
 from .clips import ClipTable, make_clips
+from .rgb import rgb_source
 
 
 def oversample_factor(n_carla_train: int, n_jaad_train: int) -> int:
@@ -40,11 +41,12 @@ def class_weights(labels) -> np.ndarray:
 
 
 class ClipDataset(Dataset):
-    """Clips `rows` of `table`, in table order: (x float32 [T, 1, S, S] in 0..1, y int64)."""
+    """Clips `rows` of `table`, in table order: (x float32 [T, C, S, S] in 0..1, y int64); C = 1
+    for grey frames [F, S, S], 3 for RGB frames [F, 3, S, S]."""
 
     def __init__(self, frames: list, table: ClipTable, rows, seq_ids: list, T: int = 9):
         rows = np.asarray(rows, dtype=np.int64)
-        self.frames = frames  # uint8 [F, S, S] per sequence, shared (not copied) between datasets
+        self.frames = frames  # uint8 [F, S, S] or [F, 3, S, S] per sequence, shared (not copied) between datasets
         self.T = T
         self.seq = table.seq[rows]
         self.start = table.start[rows]
@@ -60,7 +62,8 @@ class ClipDataset(Dataset):
         return self.frames[s][t : t + self.T].astype(np.float32) / np.float32(255.0)
 
     def _item(self, x, i):
-        return torch.from_numpy(np.ascontiguousarray(x[:, None])), torch.tensor(int(self.labels[i]), dtype=torch.int64)
+        x = x[:, None] if x.ndim == 3 else x  # grey frames get their channel axis
+        return torch.from_numpy(np.ascontiguousarray(x)), torch.tensor(int(self.labels[i]), dtype=torch.int64)
 
     def __getitem__(self, i):
         return self._item(self._clip(i), i)
@@ -100,8 +103,7 @@ class TrainDataset(ClipDataset):
     def get(self, epoch: int, item: int):
         x = self._clip(item)
         if self.augment_mask[item]:
-            params = augment.draw(np.random.default_rng([self.seed, epoch, item]), self.cfg)
-            x = augment.apply(x, params)
+            x = augment.augment_clip(x, self.cfg, self.seed, epoch, item)
         return self._item(x, item)
 
     def __getitem__(self, i):
@@ -113,11 +115,12 @@ class TrainDataset(ClipDataset):
 class EpochSampler(Sampler):
     """Seeded order per epoch; for a TrainDataset yields (epoch, item) read at iteration time."""
 
-    def __init__(self, dataset, shuffle: bool, seed: int, epoch: int = 0):
+    def __init__(self, dataset, shuffle: bool, seed: int, epoch: int = 0, rank: int = 0, world: int = 1):
         self.dataset, self.shuffle, self.seed, self.epoch = dataset, shuffle, seed, epoch
+        self.rank, self.world = rank, world
 
     def __len__(self):
-        return len(self.dataset)
+        return len(self.dataset) // self.world if self.world > 1 else len(self.dataset)
 
     def __iter__(self):
         e = getattr(self.dataset, "epoch", self.epoch)
@@ -125,6 +128,11 @@ class EpochSampler(Sampler):
         items = self.dataset.epoch_items(e) if train else np.arange(len(self.dataset))
         if self.shuffle:
             items = items[np.random.default_rng([self.seed, e]).permutation(len(items))]
+        if self.world > 1:
+            # data-parallel shard of the one-process order: rank r takes positions r, r + world, ...
+            # of the first world * floor(n / world) items (no padding duplicates; the last
+            # n mod world items of this epoch's order are left out, so every rank takes as many steps)
+            items = items[: len(items) - len(items) % self.world][self.rank :: self.world]
         if not train:
             self.epoch += 1
             return iter(items.tolist())
@@ -135,8 +143,10 @@ def _worker_init(_):
     torch.set_num_threads(1)  # one thread per worker: workers x threads must not oversubscribe
 
 
-def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int, epoch: int = 0) -> DataLoader:
+def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int, epoch: int = 0,
+                rank: int = 0, world: int = 1) -> DataLoader:
     """Seeded DataLoader; worker processes (one torch thread each) persist across epochs.
+    With world > 1, this rank's shard of the order (see EpochSampler).
 
     For the training set call `dataset.set_epoch(e)` before iterating each epoch (or build the
     loader with `epoch=e`); the order and augmentations then depend only on (seed, epoch).
@@ -148,7 +158,7 @@ def make_loader(dataset, batch_size: int, shuffle: bool, seed: int, workers: int
     return DataLoader(
         dataset,
         batch_size=batch_size,
-        sampler=EpochSampler(dataset, shuffle, seed, epoch),
+        sampler=EpochSampler(dataset, shuffle, seed, epoch, rank, world),
         num_workers=workers,
         worker_init_fn=_worker_init if workers > 0 else None,
         persistent_workers=workers > 0,
@@ -194,7 +204,12 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
     beside `run_dir`)."""
     sources, table, split_idx, manifest = plan(cfg)
     manifest_mod.emit_warnings(manifest)
-    sequences = cache.load_all(sources, cache.default_cache_dir(cfg, run_dir), cfg.frame_size, progress=progress)
+    cache_dir = cache.default_cache_dir(cfg, run_dir)
+    if cfg.input == "rgb":  # the RGB frames of the same sequences and frame numbers: the same clips
+        sequences = cache.load_all([rgb_source(s) for s in sources], cache_dir, cfg.frame_size,
+                                   progress=progress, kind="rgb")
+    else:
+        sequences = cache.load_all(sources, cache_dir, cfg.frame_size, progress=progress)
     frames = [s.frames for s in sequences]
     ids = [s.id for s in sequences]
 
@@ -222,6 +237,7 @@ def prepare(cfg, run_dir=None, progress=True) -> Prepared:
         "class_counts": [int(counts[0]), int(counts[1])],
         "class_weights": [float(w) for w in weights],
         "augment_jaad": bool(cfg.augment),
+        "augment_mode": cfg.augment_mode,
         "max_train_clips": cfg.max_train_clips,
     }
     return Prepared(

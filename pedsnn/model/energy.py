@@ -21,6 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .convsnn import ConvSNN
+
 E_AC_PJ = 0.9
 E_MAC_PJ = 4.6
 SOURCE = "Horowitz, ISSCC 2014: 45 nm, 32-bit float add 0.9 pJ, multiply-accumulate 4.6 pJ"
@@ -92,7 +94,10 @@ def estimate(model, x):
 
 
 def estimate_on_test(model, test_sets, cfg, n_clips=64):
-    """Energy block on up to `n_clips` test clips per domain (seeded pick, as the spike rates)."""
+    """Energy block on up to `n_clips` test clips per domain (seeded pick, as the spike rates);
+    None for a model that is not the Conv-SNN (no spikes to count)."""
+    if not isinstance(model, ConvSNN):
+        return None
     xs = []
     for ds in test_sets.values():
         if ds is None or len(ds) == 0:

@@ -2,7 +2,7 @@
 
 - `jaad`: dash-cam footage: seen through the windscreen (bonnet at the bottom), warmer and
   softer colours, vignette, JPEG artefacts, more camera vibration and more stops at kerbs;
-  converted with the paper's v2e parameters and the empty-frame filter (SPEC §2).
+  converted with the paper's v2e parameters and the empty-frame filter (docs/emulator.md#empty-filter).
 - `carla_normal`: the clean rendering in clear daylight.
 - `carla_adverse`: rain (streaks, darker, hazier) or fog (contrast falls with distance), by day
   or at night (low ambient light, headlights, street lamps, a long exposure that smears motion,
