@@ -45,12 +45,12 @@ def test_missing_data_root_is_a_one_line_error(tmp_path, capsys):
     assert "nowhere" in err and len(err.strip().splitlines()) == 1
 
 
-def test_evaluate_on_a_missing_or_damaged_checkpoint(tmp_path, capsys):
+def test_evaluate_on_a_missing_checkpoint_or_a_file_that_is_none(tmp_path, capsys):
     assert cli(["evaluate", str(tmp_path / "best.pt")]) == 1
     assert "checkpoint not found" in _err(capsys)
     (tmp_path / "best.pt").write_bytes(b"not a checkpoint")
     assert cli(["evaluate", str(tmp_path / "best.pt")]) == 1
-    assert "damaged checkpoint" in _err(capsys)
+    assert "not a pedsnn checkpoint" in _err(capsys)  # bytes that never were a checkpoint are not "damaged"
 
 
 def test_help_lists_config_overrides(capsys):
