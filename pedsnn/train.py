@@ -377,7 +377,9 @@ def add_arguments(p):
 
 def main(args):
     run = RunDir(args.out)
-    with folder_lock(run.root, "--out run folder"):
+    if distributed_world()[0] != 0:  # torchrun: the ranks share the run folder, rank 0 holds its lock
+        return _main(args, run)
+    with folder_lock(run.root, "--out run folder"):  # another launch into this folder is refused
         return _main(args, run)
 
 
