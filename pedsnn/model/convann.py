@@ -15,49 +15,24 @@ one batch and BN normalises over all of them (the SNN's BN normalises each times
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
-from .convsnn import CHANNELS
+from .convsnn import PaperLayers
 
 N_PARAMS = 1_073_266
 
 
-class ConvANN(nn.Module):
+class ConvANN(PaperLayers):
     """`forward(x [B, T, C, 64, 64] in 0..1) -> logits [B, 2]`; C = `in_channels`."""
 
     backend = "torch"  # what metrics.json records: plain torch layers, no C++ kernels
 
     def __init__(self, in_channels=1):
-        super().__init__()
+        super().__init__(in_channels)  # ConvSNN's layers and initialisation: they differ in the neuron only
         self.in_channels = int(in_channels)
-        c = (self.in_channels, *CHANNELS[1:])
-        self.conv1 = nn.Conv2d(c[0], c[1], 3, padding=1, bias=False)
-        self.bn1 = nn.BatchNorm2d(c[1])
-        self.conv2 = nn.Conv2d(c[1], c[2], 3, padding=1, bias=False)
-        self.bn2 = nn.BatchNorm2d(c[2])
-        self.conv3 = nn.Conv2d(c[2], c[3], 3, padding=1, bias=False)
-        self.bn3 = nn.BatchNorm2d(c[3])
-        self.fc1 = nn.Linear(c[3] * 8 * 8, 256)
-        self.bn_fc = nn.BatchNorm1d(256)
-        self.fc_out = nn.Linear(256, 2)
-        self.reset_parameters()
 
     @classmethod
     def from_config(cls, cfg):
         return cls(in_channels=3 if cfg.input == "rgb" else 1)
-
-    def reset_parameters(self):
-        # ConvSNN's initialisation, so that the two differ only in the neuron
-        for conv, _ in self.blocks():
-            nn.init.kaiming_uniform_(conv.weight, nonlinearity="relu")
-        for fc in (self.fc1, self.fc_out):
-            nn.init.xavier_uniform_(fc.weight)
-            nn.init.zeros_(fc.bias)
-        for bn in (self.bn1, self.bn2, self.bn3, self.bn_fc):
-            bn.reset_parameters()
-
-    def blocks(self):
-        return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
 
     def forward(self, x):
         check_input(x, self.in_channels, type(self).__name__)

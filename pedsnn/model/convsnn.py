@@ -45,8 +45,9 @@ LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
 CL = torch.channels_last
 
 
-class ConvSNN(nn.Module):
-    """Conv-SNN of the paper; `forward(x [B, T, 1, 64, 64] in 0..1) -> logits [B, 2]`.
+class PaperLayers(nn.Module):
+    """The paper's layers and their initialisation, shared by the Conv-SNN and its ReLU twin
+    (convann.py): three Conv(3x3, no bias) + BN2d blocks, Linear(4096->256) + BN1d, Linear(256->2).
 
     Initialisation: conv weights Kaiming-uniform (nonlinearity "relu"), linear weights
     Xavier-uniform, all biases 0, BN weight 1 / bias 0. The paper says "biases use Xavier uniform
@@ -54,14 +55,9 @@ class ConvSNN(nn.Module):
     the convs have no bias at all), so biases start at zero.
     """
 
-    def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu", pool="max"):
+    def __init__(self, in_channels=1):
         super().__init__()
-        if pool not in POOLS:
-            raise ValueError(f"ConvSNN pool must be one of {', '.join(POOLS)}, got {pool!r}")
-        self.pool = pool  # max: the paper's; avg: exportable to NIR (docs/model.md)
-        self.lif = lif
-        self._backend = backends.resolve(backend, device, pool)
-        c = CHANNELS
+        c = (int(in_channels), *CHANNELS[1:])
         self.conv1 = nn.Conv2d(c[0], c[1], 3, padding=1, bias=False)
         self.bn1 = nn.BatchNorm2d(c[1])
         self.conv2 = nn.Conv2d(c[1], c[2], 3, padding=1, bias=False)
@@ -72,11 +68,6 @@ class ConvSNN(nn.Module):
         self.bn_fc = nn.BatchNorm1d(256)
         self.fc_out = nn.Linear(256, 2)
         self.reset_parameters()
-
-    @classmethod
-    def from_config(cls, cfg):
-        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, backend, device, pool)."""
-        return cls(LIFParams.from_config(cfg), cfg.backend, cfg.device, cfg.pool)
 
     def reset_parameters(self):
         for conv, _ in self.blocks():
@@ -89,6 +80,23 @@ class ConvSNN(nn.Module):
 
     def blocks(self):
         return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
+
+
+class ConvSNN(PaperLayers):
+    """Conv-SNN of the paper; `forward(x [B, T, 1, 64, 64] in 0..1) -> logits [B, 2]`."""
+
+    def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu", pool="max"):
+        if pool not in POOLS:
+            raise ValueError(f"ConvSNN pool must be one of {', '.join(POOLS)}, got {pool!r}")
+        super().__init__(CHANNELS[0])
+        self.pool = pool  # max: the paper's; avg: exportable to NIR (docs/model.md)
+        self.lif = lif
+        self._backend = backends.resolve(backend, device, pool)
+
+    @classmethod
+    def from_config(cls, cfg):
+        """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, backend, device, pool)."""
+        return cls(LIFParams.from_config(cfg), cfg.backend, cfg.device, cfg.pool)
 
     @property
     def backend(self):
