@@ -44,9 +44,10 @@ from .errors import PedsnnError
 METRICS = ("accuracy", "f1", "balanced_accuracy", "roc_auc")
 ROOT_KEYS = (*DOMAINS, "jaad_split_ids")  # what the workers must be able to read
 SET_BY_SWEEP = ("seed", "threads", "workers")  # per-trial keys the sweep sets itself
-PRESETS = ("ablation",)
-# the ablation preset's training budget: the demo's "small" settings cut to 8 epochs of 1000 clips
-# so that 18 one-thread trials on 2 cores take under 30 minutes (about 1.5 min each)
+PRESETS = ("ablation", "baselines")
+# the presets' training budget: the demo's "small" settings cut to 8 epochs of 1000 clips so that
+# 18 one-thread ablation trials on 2 cores take under 30 minutes (about 1.5 min each); the 12
+# baselines trials (3 of them a logistic-regression fit of seconds) about 15 minutes
 ABLATION_TRAINING = dict(epochs=8, max_train_clips=1000, bootstrap=1000)
 ABLATION_CONDITIONS = {
     "paper": {},
@@ -56,6 +57,15 @@ ABLATION_CONDITIONS = {
     "no-class-weights": {"class_weights": False},
     "paper-protocol": {"protocol": "paper"},
 }
+# the baselines preset: the Conv-SNN beside the same network without spikes, the same network on
+# the RGB frames of the same clips, and a logistic regression on event statistics
+BASELINE_CONDITIONS = {
+    "convsnn": {},
+    "convann": {"model": "convann"},
+    "rgbcnn": {"model": "rgbcnn", "input": "rgb"},
+    "events-logreg": {"model": "events-logreg"},
+}
+PRESET_CONDITIONS = {"ablation": (ABLATION_CONDITIONS, "paper"), "baselines": (BASELINE_CONDITIONS, "convsnn")}
 
 
 # ---------------------------------------------------------------- the sweep definition
@@ -113,13 +123,15 @@ def load_sweep(path):
     return sweep
 
 
-def ablation_sweep(out_dir):
-    """The `ablation` preset on DIR/data (written by `prepare_preset`): the paper's questions
-    under the grouped protocol, 3 seeds."""
+def preset_sweep(out_dir, preset="ablation"):
+    """A preset on DIR/data (written by `prepare_preset`) under the grouped protocol, 3 seeds:
+    `ablation` (the paper's questions) or `baselines` (the four models)."""
     data = Path(out_dir).resolve() / "data"
     base = {**{d: str(data / d) for d in DOMAINS}, "cache_dir": str(Path(out_dir).resolve() / ".cache"),
             "protocol": "grouped", **ABLATION_TRAINING}
-    return {"base": base, "conditions": dict(ABLATION_CONDITIONS), "seeds": [42, 43, 44], "baseline": "paper"}
+    conditions, baseline = PRESET_CONDITIONS[preset]
+    return {"base": base, "conditions": {c: dict(ov) for c, ov in conditions.items()}, "seeds": [42, 43, 44],
+            "baseline": baseline}
 
 
 def prepare_preset(out_dir, log=print):
@@ -364,6 +376,67 @@ def _metric_values(out_dir, cond, seeds, ok):
     return vals
 
 
+# ---------------------------------------------------------------- operations per clip
+
+OPS_NOTE = ("operations per clip: for a non-spiking model its dense MACs (every conv / linear weight use "
+            "of one clip); for a spiking one its SynOps plus the dense MACs of the layers fed by the input "
+            "frames (conv1), where SynOps = sum over the spike-fed layers l of r_l x T x N_l x fanout_l "
+            "= sum_l r_l x MACs_l (r_l: mean spikes per neuron and timestep of the LIF layer feeding l, "
+            "from the trial's spike_rates.json, clip-weighted over the test domains; N_l its neurons; "
+            "fanout_l = 9 C_out for a 3x3 conv, out_features for a linear layer)")
+
+
+def model_cost(cfg):
+    """{params, macs_per_layer, macs_per_clip, spike_inputs} of cfg's model. events-logreg: its
+    weights and one MAC per feature (the thresholding and counting of its 2 T + 8 statistics is not
+    counted)."""
+    from .model.macs import dense_macs_per_layer
+    from .model.registry import build_model, input_shape
+
+    model = build_model(config_mod.from_dict({"backend": "torch"}, base=cfg))  # counting needs no C++ build
+    if cfg.model == "events-logreg":
+        n = int(model.coef.numel())
+        return {"params": n + 1, "macs_per_layer": {"linear": n}, "macs_per_clip": n, "spike_inputs": None}
+    layers = dense_macs_per_layer(model, input_shape(cfg))
+    return {"params": sum(p.numel() for p in model.parameters() if p.requires_grad), "macs_per_layer": layers,
+            "macs_per_clip": sum(layers.values()), "spike_inputs": getattr(model, "spike_inputs", None)}
+
+
+def mean_layer_rates(rates_doc):
+    """{domain: {layer: rate, "n_clips": n}} (spike_rates.json) -> {layer: clip-weighted mean rate}."""
+    n = sum(r["n_clips"] for r in rates_doc.values())
+    layers = {k for r in rates_doc.values() for k in r if k != "n_clips"}
+    return {k: sum(r[k] * r["n_clips"] for r in rates_doc.values()) / n for k in sorted(layers)}
+
+
+def condition_operations(out_dir, sweep, cond, done_seeds):
+    """Operations per clip of one condition (OPS_NOTE); None for an invalid config."""
+    from .model.macs import synops_per_clip
+
+    try:
+        cfg = trial_config(sweep, cond, sweep["seeds"][0], 1)
+    except PedsnnError:
+        return None
+    cost = model_cost(cfg)
+    spike_inputs = cost.pop("spike_inputs")
+    out = {"model": cfg.model, "input": cfg.input, **cost, "ops": "dense MACs", "synops_per_clip": None,
+           "synops_by_seed": None}
+    ops = [cost["macs_per_clip"]] * len(done_seeds)
+    if spike_inputs:
+        frame_macs = sum(v for k, v in cost["macs_per_layer"].items() if k not in spike_inputs)
+        synops = {}
+        for s in done_seeds:
+            f = trial_dir(out_dir, cond, s) / "spike_rates.json"
+            if f.is_file():
+                rates = mean_layer_rates(json.loads(f.read_text()))
+                synops[s] = synops_per_clip(cost["macs_per_layer"], rates, spike_inputs)
+        out.update(ops="SynOps + input-layer MACs", input_layer_macs_per_clip=frame_macs,
+                   synops_by_seed=synops, synops_per_clip=describe(list(synops.values())))
+        ops = [v + frame_macs for v in synops.values()]
+    out["ops_per_clip"] = describe(ops)
+    return out
+
+
 def summarize(out_dir, sweep, failed, seconds):
     """DIR/summary.json: trials (status, error, seconds), per-condition stats, paired differences."""
     out_dir = Path(out_dir)
@@ -398,12 +471,18 @@ def summarize(out_dir, sweep, failed, seconds):
                 common = [s for s in seeds if s in a and s in b]
                 differences[c][split][metric] = {**paired([a[s] for s in common], [b[s] for s in common]),
                                                  "seeds": common}
+    operations = {}
+    for c in sweep["conditions"]:
+        op = condition_operations(out_dir, sweep, c, [s for s in seeds if ok(c, s)])
+        if op is not None:  # beside the accuracy it buys: combined test split
+            operations[c] = {**op, "accuracy": conditions[c]["combined"]["accuracy"]}
     doc = {"baseline": base, "seeds": seeds, "metrics": list(METRICS), "splits": list(TEST_SPLITS),
            "interval": "95 % t-interval of the mean over seeds (n - 1 degrees of freedom)",
            "test": "paired t-test over seeds (same seed, same split), two-sided",
            "n_trials": len(trials), "n_done": sum(t["status"] == "done" for t in trials),
            "n_failed": sum(t["status"] == "failed" for t in trials),
-           "trials": trials, "conditions": conditions, "differences": differences}
+           "trials": trials, "conditions": conditions, "differences": differences,
+           "operations_note": OPS_NOTE, "operations": operations}
     with atomic_path(out_dir / "summary.json") as tmp:
         Path(tmp).write_text(json.dumps(doc, indent=1))
     return doc
@@ -442,9 +521,54 @@ def plot(out_dir, doc):
     _save(fig, Path(out_dir) / "sweep.png")
 
 
+def plot_operations(out_dir, doc):
+    """DIR/ops_accuracy.png: combined test accuracy against operations per clip (log x), one point
+    per condition; error bars: 95 % CIs of the mean over seeds (x only where the count varies by seed)."""
+    from .report import _plt, _save
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8))
+    for c, op in doc["operations"].items():
+        acc, ops = op["accuracy"], op["ops_per_clip"]
+        if acc["mean"] is None or not ops["mean"]:
+            continue
+        yerr = [[acc["mean"] - acc["ci95"][0]], [acc["ci95"][1] - acc["mean"]]] if acc["ci95"] else None
+        xerr = None
+        if ops["ci95"] and ops["sd"]:
+            xerr = [[ops["mean"] - max(ops["ci95"][0], ops["mean"] / 10)], [ops["ci95"][1] - ops["mean"]]]
+        ax.errorbar(ops["mean"], acc["mean"], yerr=yerr, xerr=xerr, fmt="o", capsize=3,
+                    label=f"{c} ({op['ops']})")
+        ax.annotate(c, (ops["mean"], acc["mean"]), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("operations per clip (log)")
+    ax.set_ylabel("combined test accuracy")
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"mean over seeds {doc['seeds']}; error bars: 95 % CI of the mean", fontsize=9)
+    _save(fig, Path(out_dir) / "ops_accuracy.png")
+
+
+def operations_md(doc):
+    """The operations-vs-accuracy table and plot of the report."""
+    def big(x):
+        return "–" if x is None else f"{x:,.0f}" if x >= 1000 else f"{x:.3g}"
+
+    L = ["## Operations per clip and accuracy", "", doc["operations_note"] + ".", "",
+         "![accuracy against operations per clip, log x; error bars 95 % CIs of the mean](ops_accuracy.png)", "",
+         "| condition | model | input | params | dense MACs / clip | SynOps / clip | operations / clip | combined accuracy |",
+         "|---|---|---|---:|---:|---:|---:|---|"]
+    for c, op in doc["operations"].items():
+        syn = op["synops_per_clip"]
+        syn_cell = "–" if syn is None else (big(syn["mean"]) + (f" ± {big(syn['sd'])}" if syn["sd"] else ""))
+        L.append(f"| {c} | {op['model']} | {op['input']} | {op['params']:,} | {op['macs_per_clip']:,} | {syn_cell} | "
+                 f"{big(op['ops_per_clip']['mean'])} | {_cell(op['accuracy'])} |")
+    return L + [""]
+
+
 def write_report(out_dir, doc):
     out_dir = Path(out_dir)
     plot(out_dir, doc)
+    if doc.get("operations"):
+        plot_operations(out_dir, doc)
     L = ["# Sweep report", "",
          f"{doc['n_done']} of {doc['n_trials']} trials done, {doc['n_failed']} failed; seeds {doc['seeds']}; "
          f"baseline `{doc['baseline']}`. Cells: mean ± sd over seeds [95 % t-interval of the mean].", "",
@@ -471,6 +595,8 @@ def write_report(out_dir, doc):
                 p = f", p={d['p']:.3g}" if d["p"] is not None else ""
                 cells.append(f"{d['mean']:+.3f}{ci}{p}, n={d['n']}")
             L.append(f"| {c} | {s} | " + " | ".join(cells) + " |")
+    if doc.get("operations"):
+        L += [""] + operations_md(doc)
     failed = [t for t in doc["trials"] if t["status"] != "done"]
     if failed:
         L += ["", "## Trials not done", "", "| condition | seed | status | error |", "|---|---:|---|---|"]
@@ -485,7 +611,8 @@ def add_arguments(p):
     p.add_argument("sweep", nargs="?", help="SWEEP.yaml: base, conditions, seeds, baseline")
     p.add_argument("--out", required=True, help="sweep folder (trials/, summary.json, report.md)")
     p.add_argument("--preset", choices=PRESETS,
-                   help="built-in sweep instead of SWEEP.yaml: ablation (the paper's questions on the demo data, 3 seeds)")
+                   help="built-in sweep instead of SWEEP.yaml, on the demo data, 3 seeds: ablation (the paper's "
+                        "questions) or baselines (convsnn, convann, rgbcnn, events-logreg)")
     p.add_argument("--address", help="join this Ray cluster (e.g. ray://head:10001 or auto); default: a local runtime")
     p.add_argument("--cpus-per-trial", type=int, default=1, help="CPUs (and torch threads) per trial (default 1)")
     p.add_argument("--max-retries", type=int, default=1, help="retries of a failing trial (default 1)")
@@ -495,12 +622,12 @@ def add_arguments(p):
 
 def main(args):
     if (args.sweep is None) == (args.preset is None):
-        raise PedsnnError("give either SWEEP.yaml or --preset ablation")
+        raise PedsnnError("give either SWEEP.yaml or --preset ablation|baselines")
     if args.cpus_per_trial < 1 or args.max_retries < 0:
         raise PedsnnError("--cpus-per-trial must be >= 1 and --max-retries >= 0")
     if args.preset:
         prepare_preset(args.out)
-        sweep = ablation_sweep(args.out)
+        sweep = preset_sweep(args.out, args.preset)
     else:
         sweep = load_sweep(args.sweep)
     check_out_dir(args.out, sweep, args.overwrite)  # refuse another sweep's DIR before starting Ray

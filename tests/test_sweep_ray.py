@@ -125,7 +125,7 @@ def test_paired_statistics_match_scipy():
 
 
 def test_ablation_preset_conditions():
-    sw = sweep_mod.ablation_sweep("/tmp/x")
+    sw = sweep_mod.preset_sweep("/tmp/x", "ablation")
     assert sw["baseline"] == "paper" and sw["seeds"] == [42, 43, 44] and len(sw["conditions"]) == 6
     cfgs = {c: sweep_mod.trial_config(sw, c, 42, 1) for c in sw["conditions"]}
     assert cfgs["paper"].augment_mode == "clip" and cfgs["frame-aug"].augment_mode == "frame"

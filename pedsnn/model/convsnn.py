@@ -39,6 +39,8 @@ from .lif import PAPER, LIFParams, lif_sequence, lif_step, lif_step_fused
 N_PARAMS = 1_073_266
 CHANNELS = (1, 16, 32, 64)
 LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
+# the layers fed by spikes, and the LIF layer whose spikes feed each (conv1 reads the input frames)
+SPIKE_INPUTS = {"conv2": "lif1", "conv3": "lif2", "fc1": "lif3", "fc_out": "lif_fc"}
 CL = torch.channels_last
 
 
@@ -50,6 +52,8 @@ class ConvSNN(nn.Module):
     initialisation", which is undefined for 1-D tensors (Xavier needs a fan-in and a fan-out, and
     the convs have no bias at all), so biases start at zero.
     """
+
+    spike_inputs = SPIKE_INPUTS  # for the SynOps count (macs.synops_per_clip)
 
     def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu"):
         super().__init__()

@@ -11,18 +11,19 @@ import torch
 from torch import nn
 
 
-def dense_macs_per_clip(model, clip_shape):
-    """Weight MACs of one clip of shape (T, C, H, W); 0 for a model without conv / linear layers."""
-    total = [0]
+def dense_macs_per_layer(model, clip_shape):
+    """{module name: weight MACs of one clip of shape (T, C, H, W)}, summed over the T timesteps."""
+    names = {m: n for n, m in model.named_modules() if isinstance(m, (nn.Conv2d, nn.Linear))}
+    total = dict.fromkeys(names.values(), 0)
 
     def hook(mod, inputs, out):
         if isinstance(mod, nn.Conv2d):
             k = mod.kernel_size[0] * mod.kernel_size[1] * mod.in_channels // mod.groups
-            total[0] += out.numel() * k
+            total[names[mod]] += out.numel() * k
         else:
-            total[0] += out.numel() * mod.in_features
+            total[names[mod]] += out.numel() * mod.in_features
 
-    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv2d, nn.Linear))]
+    handles = [m.register_forward_hook(hook) for m in names]
     was_training = model.training
     try:
         model.eval()
@@ -33,4 +34,23 @@ def dense_macs_per_clip(model, clip_shape):
         for h in handles:
             h.remove()
         model.train(was_training)
-    return int(total[0])
+    return {n: int(v) for n, v in total.items()}
+
+
+def dense_macs_per_clip(model, clip_shape):
+    """Weight MACs of one clip of shape (T, C, H, W); 0 for a model without conv / linear layers."""
+    return sum(dense_macs_per_layer(model, clip_shape).values())
+
+
+def synops_per_clip(layer_macs, rates, spike_inputs):
+    """Synaptic operations of one clip from measured spike rates:
+
+        SynOps = sum over spike-fed layers l of  r_l x T x N_l x fanout_l  =  sum_l r_l x MACs_l
+
+    r_l: mean spikes per neuron and timestep of the LIF layer feeding l, N_l its neurons, fanout_l
+    the weights each of its spikes touches (9 x C_out for a 3x3 conv with padding, out_features for
+    a linear layer), so that T x N_l x fanout_l is l's dense MAC count; `spike_inputs` = {layer:
+    LIF layer feeding it}. Layers fed by the input frames are not spike-driven and not counted here.
+    (pedsnn/model/energy.py, on another branch, counts SynOps per layer from the spikes themselves;
+    it may replace this estimate from the mean rates.)"""
+    return float(sum(rates[src] * layer_macs[layer] for layer, src in spike_inputs.items()))

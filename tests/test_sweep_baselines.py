@@ -1,0 +1,82 @@
+"""`pedsnn sweep --preset baselines`: the four models x seeds through the real Ray runtime on a tiny
+generated dataset, with operations per clip (dense MACs, SynOps from the spike rates) beside the
+accuracy in summary.json, and the ops-vs-accuracy plot in the report."""
+
+import json
+
+import pytest
+
+pytest.importorskip("ray")
+
+from pedsnn import sweep as sweep_mod  # noqa: E402
+from pedsnn.model.convsnn import SPIKE_INPUTS, ConvSNN  # noqa: E402
+from pedsnn.model.macs import dense_macs_per_clip, dense_macs_per_layer, synops_per_clip  # noqa: E402
+from test_train_fixtures import write_dataset  # noqa: E402
+
+TINY = dict(epochs=1, batch_size=8, bootstrap=20, max_train_clips=16, backend="torch")
+T = 9
+CONV_MACS = 99_684_864  # ConvSNN / ConvANN dense MACs of a 9-frame clip
+
+
+def test_baselines_preset_conditions():
+    sw = sweep_mod.preset_sweep("/tmp/x", "baselines")
+    assert sw["baseline"] == "convsnn" and sw["seeds"] == [42, 43, 44]
+    cfgs = {c: sweep_mod.trial_config(sw, c, 42, 1) for c in sw["conditions"]}
+    assert {c: (cfg.model, cfg.input) for c, cfg in cfgs.items()} == {
+        "convsnn": ("convsnn", "dvs"), "convann": ("convann", "dvs"), "rgbcnn": ("rgbcnn", "rgb"),
+        "events-logreg": ("events-logreg", "dvs")}
+    # the ablation preset's budget and protocol
+    assert all(cfg.protocol == "grouped" and cfg.epochs == 8 and cfg.max_train_clips == 1000 for cfg in cfgs.values())
+
+
+def test_synops_is_rate_times_the_dense_macs_of_each_spike_fed_layer():
+    layers = dense_macs_per_layer(ConvSNN(backend="torch"), (T, 1, 64, 64))
+    assert sum(layers.values()) == CONV_MACS == dense_macs_per_clip(ConvSNN(backend="torch"), (T, 1, 64, 64))
+    # conv2 reads lif1's 16x32x32 spikes; each spike touches 9 x 32 weights: T x N x fanout
+    assert layers["conv2"] == T * (16 * 32 * 32) * (9 * 32)
+    assert layers["fc1"] == T * 4096 * 256
+    rates = {"lif1": 0.1, "lif2": 0.2, "lif3": 0.0, "lif_fc": 1.0}
+    expect = 0.1 * layers["conv2"] + 0.2 * layers["conv3"] + 1.0 * layers["fc_out"]
+    assert synops_per_clip(layers, rates, SPIKE_INPUTS) == pytest.approx(expect)
+    assert synops_per_clip(layers, dict.fromkeys(rates, 1.0), SPIKE_INPUTS) == CONV_MACS - layers["conv1"]
+
+
+@pytest.mark.slow
+def test_baselines_sweep_puts_operations_beside_accuracy(ray_runtime, tmp_path):
+    root = tmp_path / "data"
+    write_dataset(root, n_seq=4, rgb=True)
+    sw = sweep_mod.preset_sweep(tmp_path / "bl", "baselines")
+    sw["base"] = {**{d: str(root / d) for d in ("jaad", "carla_normal", "carla_adverse")},
+                  "cache_dir": str(root / ".cache"), **TINY}
+    sw["seeds"] = [1, 2]
+    out = tmp_path / "bl"
+    doc = sweep_mod.run_sweep(sw, out, progress=False)
+    assert doc["n_done"] == 8 and doc["n_failed"] == 0, doc["trials"]
+    assert set(doc["differences"]) == {"convann", "rgbcnn", "events-logreg"}
+    assert doc["differences"]["convann"]["combined"]["accuracy"]["seeds"] == [1, 2]
+
+    ops = json.loads((out / "summary.json").read_text())["operations"]
+    assert set(ops) == {"convsnn", "convann", "rgbcnn", "events-logreg"}
+    for c, op in ops.items():
+        assert op["accuracy"] == doc["conditions"][c]["combined"]["accuracy"]
+        assert op["ops_per_clip"]["n"] == 2
+    ann, rgb, lr, snn = ops["convann"], ops["rgbcnn"], ops["events-logreg"], ops["convsnn"]
+    assert ann["macs_per_clip"] == snn["macs_per_clip"] == CONV_MACS and ann["synops_per_clip"] is None
+    assert ann["ops_per_clip"]["mean"] == CONV_MACS and ann["params"] == snn["params"] == 1_073_266
+    assert rgb["input"] == "rgb" and rgb["macs_per_clip"] == CONV_MACS + T * 64 * 64 * 16 * 9 * 2
+    assert lr["macs_per_clip"] == 2 * T + 8 and lr["params"] == 2 * T + 9
+    # SynOps per seed recomputed from that trial's spike_rates.json
+    for s in (1, 2):
+        rates_doc = json.loads((out / "trials" / "convsnn" / f"seed-{s}" / "spike_rates.json").read_text())
+        n = sum(r["n_clips"] for r in rates_doc.values())
+        rate = {k: sum(r[k] * r["n_clips"] for r in rates_doc.values()) / n for k in SPIKE_INPUTS.values()}
+        expect = sum(rate[src] * snn["macs_per_layer"][layer] for layer, src in SPIKE_INPUTS.items())
+        assert snn["synops_by_seed"][str(s)] == pytest.approx(expect)
+    assert snn["synops_per_clip"]["n"] == 2
+    assert snn["ops_per_clip"]["mean"] == pytest.approx(snn["synops_per_clip"]["mean"] + snn["macs_per_layer"]["conv1"])
+    assert snn["ops_per_clip"]["mean"] < CONV_MACS
+
+    report = (out / "report.md").read_text()
+    assert "## Operations per clip and accuracy" in report and "ops_accuracy.png" in report
+    assert "| events-logreg | events-logreg | dvs | 27 | 26 |" in report
+    assert (out / "ops_accuracy.png").stat().st_size > 1000
