@@ -1,10 +1,12 @@
 """`pedsnn demo`: the main job on the embedded dataset.
 
     synth -> DIR/data/{jaad,carla_normal,carla_adverse}
-    train + evaluate, protocol grouped -> DIR/grouped/     } side by side, one process each
-    train + evaluate, protocol paper   -> DIR/paper/       } with one thread each (--jobs 2)
+    train + evaluate, protocol grouped       -> DIR/grouped/                 } two at a time, one
+    train + evaluate, protocol paper         -> DIR/paper/                   } process and one thread
+    train + evaluate, grouped, convann       -> DIR/baselines/convann/       } each (--jobs 2); the
+    train + evaluate, grouped, events-logreg -> DIR/baselines/events-logreg/ } same data and seeds
     DIR/report.md: both side by side with the leakage audit, the paper's table, per-epoch
-    validation, spike rates and RGB-vs-DVS strips.
+    validation, spike rates, RGB-vs-DVS strips and the two baselines beside the grouped Conv-SNN.
 
 Why two single-threaded processes: on a 2-core CPU they give the throughput of one 2-thread run
 after the other, and they degrade gracefully when the machine is shared, whereas several
@@ -51,6 +53,10 @@ DEMO_SIZES = {
 # one thread and no loader workers per run: the two runs go in parallel, and reading a clip is a
 # slice of cached frames
 RUN_DEFAULTS = dict(threads=1, workers=0)
+# the baselines beside the grouped Conv-SNN (separate run folders: the Conv-SNN runs are unchanged).
+# Per size, what the convann run trims to fit the budget ({} = the Conv-SNN's settings).
+BASELINES = ("convann", "events-logreg")
+BASELINE_TRIM = {"tiny": {}, "small": {}, "medium": {}, "large": {}}
 
 
 def training_settings(size):
@@ -94,18 +100,34 @@ def run_synth(out_dir, seed, size, log=print):
     return True
 
 
+def baseline_configs(out_dir, size, overrides=None):
+    """{name: Config} of the demo's baselines: the grouped run's config with another model."""
+    grouped = demo_config(out_dir, size, overrides, "grouped")
+    out = {}
+    for model in BASELINES:
+        trim = BASELINE_TRIM[size] if model == "convann" else {}
+        out[f"baselines/{model}"] = config_mod.from_dict({"model": model, **trim}, base=grouped)
+    return out
+
+
+def run_name(cfg):
+    """The demo's folder of a run: the protocol for the Conv-SNN, baselines/<model> otherwise."""
+    return cfg.protocol if cfg.model == "convsnn" else f"baselines/{cfg.model}"
+
+
 def run_protocol(out_dir, cfg, data_changed=False, progress=True, log=print):
-    """Train + evaluate one protocol in out_dir/<protocol>, resuming or skipping as possible;
+    """Train + evaluate one run in out_dir/<run_name>, resuming or skipping as possible;
     returns the run directory, or None when a finished run was found."""
-    run_dir = Path(out_dir) / cfg.protocol
+    name = run_name(cfg)
+    run_dir = Path(out_dir) / name
     inputs = {"stage": "train", "config": dataclasses.asdict(cfg)}
     if run_dir.exists() and (data_changed or not _stage_done(run_dir, inputs, ".stage-started.json")):
-        log(f"[demo] {cfg.protocol}: previous run was for other data or settings; starting over")
+        log(f"[demo] {name}: previous run was for other data or settings; starting over")
         shutil.rmtree(run_dir)
     if _stage_done(run_dir, inputs) and (run_dir / "metrics.json").is_file():
-        log(f"[demo] {cfg.protocol}: finished run found in {run_dir}, skipped")
+        log(f"[demo] {name}: finished run found in {run_dir}, skipped")
         return None
-    log(f"[demo] {cfg.protocol}: training in {run_dir}")
+    log(f"[demo] {name}: training in {run_dir}")
     run_dir.mkdir(parents=True, exist_ok=True)
     _mark(run_dir, inputs, ".stage-started.json")
     train(cfg, run_dir, resume=True, progress=progress, log=log)
@@ -114,33 +136,33 @@ def run_protocol(out_dir, cfg, data_changed=False, progress=True, log=print):
 
 
 def _child(out_dir, cfg_dict, data_changed):
-    """One protocol in a worker process; its log lines carry the protocol name."""
+    """One run in a worker process; its log lines carry the run's name."""
     one_line_warnings()
     cfg = config_mod.from_dict(cfg_dict)
 
     def log(msg):
         for line in str(msg).splitlines():
-            print(f"[{cfg.protocol}] {line}", flush=True)
+            print(f"[{run_name(cfg)}] {line}", flush=True)
 
     t0 = time.time()
     res = run_protocol(out_dir, cfg, data_changed, progress=False, log=log)
-    return (None if res is None else round(time.time() - t0, 1)), cfg.protocol
+    return (None if res is None else round(time.time() - t0, 1)), run_name(cfg)
 
 
 def train_protocols(out_dir, cfgs, data_changed, jobs=2, progress=True, log=print):
-    """Run every protocol's training; in parallel processes when jobs > 1. Returns {protocol: seconds
-    or None (skipped)}."""
+    """Run every config's training (in this order; in parallel processes when jobs > 1). Returns
+    {run name: seconds or None (skipped)}."""
     if jobs <= 1:
         out = {}
         for cfg in cfgs:
             t0 = time.time()
             res = run_protocol(out_dir, cfg, data_changed, progress=progress, log=log)
-            out[cfg.protocol] = None if res is None else round(time.time() - t0, 1)
+            out[run_name(cfg)] = None if res is None else round(time.time() - t0, 1)
         return out
     t0 = time.time()
     seqs = load_sequences(cfgs[0], progress=progress)  # fill the frame cache once, before the runs read it
     log(f"[demo] frame cache: {len(seqs)} sequences ready ({time.time() - t0:.0f} s)")
-    log(f"[demo] training {', '.join(c.protocol for c in cfgs)} in {min(jobs, len(cfgs))} parallel processes")
+    log(f"[demo] training {', '.join(run_name(c) for c in cfgs)} in {min(jobs, len(cfgs))} parallel processes")
     # spawn, not fork: a forked child of a process that has used OpenMP threads can hang
     with ProcessPoolExecutor(min(jobs, len(cfgs)), mp_context=mp.get_context("spawn")) as pool:
         futures = [pool.submit(_child, str(out_dir), dataclasses.asdict(c), data_changed) for c in cfgs]
@@ -155,15 +177,23 @@ def about_text(cfg, size, seed, jobs=2):
             + (f", {cfg.max_train_clips} training clips drawn afresh per epoch" if cfg.max_train_clips
                else ", the full training split every epoch")
             + f", {cfg.bootstrap} bootstrap resamples, "
-            + ("the two protocols trained side by side" if jobs > 1 else "the protocols trained one after the other")
+            + (f"the runs trained {jobs} at a time" if jobs > 1 else "the runs trained one after the other")
             + f" with {cfg.threads or 'default'} thread(s) each; "
             f"everything else is the paper's configuration (batch {cfg.batch_size}, AdamW lr {cfg.lr}, class-weighted "
             f"CE, grad clip {cfg.grad_clip}, ReduceLROnPlateau, early stopping, seed {cfg.seed}). "
             f"`pedsnn demo --size medium` trains 15 full epochs, `--size large` on 3x more sequences.")
 
 
+def baselines_note(size):
+    trim = BASELINE_TRIM[size]
+    if not trim:
+        return "trained with the Conv-SNN's settings (nothing trimmed)"
+    return "convann trimmed to fit the demo's budget: " + ", ".join(f"{k} {v}" for k, v in trim.items())
+
+
 def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=True, log=print):
-    """Run the whole demo; returns {"report": path, "grouped": metrics, "paper": metrics, "timings": ...}."""
+    """Run the whole demo; returns {"report": path, "grouped": metrics, "paper": metrics,
+    "baselines": {name: metrics}, "timings": ...}."""
     if size not in DEMO_SIZES:
         raise PedsnnError(f"--size: must be one of {', '.join(DEMO_SIZES)}, got {size!r}")
     out_dir = Path(out_dir)
@@ -181,17 +211,24 @@ def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=
     data_changed = run_synth(out_dir, seed, size, log=log) is not None
     note_time("synth", round(time.time() - t0, 1) if data_changed else None)
     cfgs = [demo_config(out_dir, size, overrides, p) for p in PROTOCOLS]
+    baselines = baseline_configs(out_dir, size, overrides)
     t0 = time.time()
-    per_run = train_protocols(out_dir, cfgs, data_changed, jobs=jobs, progress=progress, log=log)
+    # two at a time, in this order: convann (plain torch layers, about 2x a Conv-SNN run on its C++
+    # kernels) beside grouped then paper; events-logreg (seconds) last
+    grouped, paper = cfgs
+    order = [grouped, baselines["baselines/convann"], paper, baselines["baselines/events-logreg"]]
+    per_run = train_protocols(out_dir, order, data_changed, jobs=jobs, progress=progress, log=log)
     if any(v is not None for v in per_run.values()):
-        note_time("train+evaluate (both protocols)", round(time.time() - t0, 1))
+        note_time("train+evaluate (both protocols and the baselines)", round(time.time() - t0, 1))
     runs = {p: out_dir / p for p in PROTOCOLS}
     t0 = time.time()
     data_roots = {d: out_dir / "data" / d for d in DOMAINS}
-    report = write_demo_report(out_dir, runs, data_roots, about=about_text(cfgs[0], size, seed, jobs), timings=timings)
+    report = write_demo_report(out_dir, runs, data_roots, about=about_text(cfgs[0], size, seed, jobs), timings=timings,
+                               baselines={n: out_dir / n for n in baselines}, baselines_note=baselines_note(size))
     metrics = {p: json.loads((d / "metrics.json").read_text()) for p, d in runs.items()}
     log(f"[demo] wrote {report} ({time.time() - t0:.0f} s)")
-    return {"report": report, **metrics, "timings": timings}
+    baseline_metrics = {n: json.loads((out_dir / n / "metrics.json").read_text()) for n in baselines}
+    return {"report": report, **metrics, "baselines": baseline_metrics, "timings": timings}
 
 
 def add_arguments(p):

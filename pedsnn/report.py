@@ -452,8 +452,33 @@ def balance_md(data_roots):
                       "Similar shares in the two classes mean the ego motion carries no label information."])
 
 
-def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
-    """out_dir/report.md putting the runs in `run_dirs` ({protocol: dir}) side by side."""
+def baselines_md(rows, note=""):
+    """`rows` = {name: (metrics.json doc, history)}: test accuracy per split and the combined
+    accuracy [95 % bootstrap CI], F1 and ROC-AUC of each run, one row each."""
+    def acc_ci(m):
+        if m["absent"]:
+            return "absent"
+        lo, hi = m["ci95"]["accuracy"]
+        return f"{m['accuracy']:.4f} [{lo:.4f}, {hi:.4f}]"
+
+    L = ["| model | " + " | ".join(f"{SPLIT_NAMES[s]} acc" for s in DOMAINS) + " | combined acc [95 % CI] "
+         "| combined F1 | combined ROC-AUC | epochs |", "|---|" + "---:|" * (len(DOMAINS) + 4)]
+    for name, (doc, history) in rows.items():
+        sp, c = doc["splits"], doc["splits"]["combined"]
+        L.append(f"| {name} | " + " | ".join("absent" if sp[s]["absent"] else f"{sp[s]['accuracy']:.4f}"
+                                             for s in DOMAINS)
+                 + f" | {acc_ci(c)} | {_f(c.get('f1'))} | {_f(c.get('roc_auc'))} | {len(history)} |")
+    L += ["", "One seed each (the demo's), the `grouped` protocol, the same data, splits, oversampling, augmentation "
+          "and evaluation as the Conv-SNN; `convann` is its layers with ReLU in place of LIF, `events-logreg` a "
+          "logistic regression on per-clip event statistics (one fit; *epochs* counts it as 1). CIs are bootstrap "
+          "intervals over the test clips, not over seeds: `pedsnn sweep --preset baselines` gives 3 seeds with "
+          "paired differences." + (f" The baselines were {note}." if note else "")]
+    return "\n".join(L)
+
+
+def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None, baselines=None, baselines_note=""):
+    """out_dir/report.md putting the runs in `run_dirs` ({protocol: dir}) side by side, and the
+    runs in `baselines` ({name: dir}) beside the grouped one."""
     out_dir = Path(out_dir)
     runs, manifests, histories, rates, stops = {}, {}, {}, {}, {}
     for p, d in run_dirs.items():
@@ -488,6 +513,12 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
            "The difference between the two columns is what the clip-level split adds on this data, as far as the CIs "
            "above resolve it.", "",
            "## Leakage audit", "", leakage_md({p: (runs[p], manifests[p]) for p in runs}), ""]
+    if baselines and "grouped" in runs:
+        rows = {"convsnn (`grouped`)": (runs["grouped"], histories["grouped"])}
+        for name, d in baselines.items():
+            if RunDir(d).metrics.is_file():
+                rows[Path(name).name] = (read_json(RunDir(d).metrics), read_history(RunDir(d).history))
+        md += ["## Baselines beside the Conv-SNN (`grouped`)", "", baselines_md(rows, baselines_note), ""]
     synth_summary = read_json(Path(next(iter(data_roots.values()))).parent / "synth.json") if data_roots else None
     if strips or synth_summary:
         md += ["## The data: RGB frames and their DVS frames, per domain and class", ""]
@@ -513,7 +544,7 @@ def write_demo_report(out_dir, run_dirs, data_roots, about="", timings=None):
     md += ["## Spike rates per layer (best checkpoint, test clips)", "",
            "Mean spikes per neuron and timestep of each LIF layer.", "", spike_rates_md(rates), "",
            "## Run directories", ""]
-    md += [f"- `{p}`: [{rel(d, 'report.md')}]({rel(d, 'report.md')})" for p, d in run_dirs.items()]
+    md += [f"- `{p}`: [{rel(d, 'report.md')}]({rel(d, 'report.md')})" for p, d in {**run_dirs, **(baselines or {})}.items()]
     with atomic_path(out_dir / "report.md") as tmp:
         Path(tmp).write_text("\n".join(md) + "\n")
     return out_dir / "report.md"

@@ -1,11 +1,12 @@
 """`pedsnn demo` end to end on the tiny synthetic dataset (2 epochs): files, metrics.json shape,
-report, and that a re-run skips finished stages."""
+report (with the baselines beside the grouped Conv-SNN), and that a re-run skips finished stages."""
 
 import json
 import re
 
 import pytest
 import torch
+import yaml
 
 from pedsnn import demo as demo_mod
 from pedsnn.cli import main as cli
@@ -52,9 +53,20 @@ def test_tiny_demo_end_to_end_and_resumable(tmp_path, capfd):
     paper = json.loads((out / "paper" / "metrics.json").read_text())
     assert json.loads((out / "paper" / "split_manifest.json").read_text())["leaky"] is True
     assert paper["leakage"]["test_clips_sharing_frames_with_train"] > 0.5
+    for model in demo_mod.BASELINES:  # the same grouped split, another model, its own run folder
+        run = out / "baselines" / model
+        doc = json.loads((run / "metrics.json").read_text())
+        check_metrics_shape(doc, "grouped")
+        assert yaml.safe_load((run / "config.yaml").read_text())["model"] == model
+        assert (json.loads((run / "split_manifest.json").read_text())["hash"]
+                == json.loads((out / "grouped" / "split_manifest.json").read_text())["hash"])
+    grouped_cfg = yaml.safe_load((out / "grouped" / "config.yaml").read_text())
+    assert grouped_cfg["model"] == "convsnn" and grouped_cfg["seed"] == 42
     md = (out / "report.md").read_text()
     for section in ("## Side by side", "## Leakage audit", "## Test results in the paper's layout",
-                    "## Per-epoch validation", "## Spike rates per layer", "0.9583 | 0.9695"):
+                    "## Per-epoch validation", "## Spike rates per layer", "0.9583 | 0.9695",
+                    "## Baselines beside the Conv-SNN (`grouped`)", "| convsnn (`grouped`) |", "| convann |",
+                    "| events-logreg |"):
         assert section in md, section
     assert (out / "strip_jaad.png").is_file()
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
@@ -67,4 +79,5 @@ def test_tiny_demo_end_to_end_and_resumable(tmp_path, capfd):
     assert cli(["demo", "--out", str(out), "--size", "tiny", "--workers", "0", "--threads", "1", "--no-progress"]) == 0
     printed = capfd.readouterr().out
     assert "synth: " in printed and "up to date, skipped" in printed
-    assert printed.count("finished run found") == 2
+    assert printed.count("finished run found") == 4  # grouped, paper and the two baselines
+    assert "training in" not in printed

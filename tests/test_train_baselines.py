@@ -1,6 +1,6 @@
 """`pedsnn train --model convann|rgbcnn|events-logreg` on a tiny dataset: normal run folders,
 checkpoints that rebuild the right model, the RGB clips beside the DVS clips (same sequences and
-starts), RGB frames from both layouts, and the baselines runner."""
+starts), and RGB frames from both layouts (the baselines sweep: test_sweep_baselines.py)."""
 
 import json
 
@@ -133,21 +133,3 @@ def test_augment_treats_the_channels_of_a_clip_alike():
     assert y.shape == x.shape
     for c in range(3):
         np.testing.assert_array_equal(y[:, c], augment.apply(x[:, c], p))
-
-
-@pytest.mark.slow
-def test_baselines_run_collects_models_by_seeds(tmp_path, one_thread):
-    from pedsnn import baselines
-
-    write_dataset(tmp_path / "data", n_seq=4, rgb=True)
-    cfg = tiny_config(tmp_path / "data", epochs=1, max_train_clips=16)
-    res = baselines.run(cfg, tmp_path / "bl", models=("convann", "events-logreg"), seeds=(0, 1), log=lambda *a: None)
-    assert [(r["model"], r["seed"]) for r in res["runs"]] == [("convann", 0), ("convann", 1),
-                                                             ("events-logreg", 0), ("events-logreg", 1)]
-    s = res["summary"]
-    assert s["convann"]["accuracy"]["sd"] is not None and s["convann"]["dense_macs_per_clip"] == 99_684_864
-    assert "minus_convsnn" not in s["convann"]["accuracy"]  # no convsnn runs to pair with
-    assert json.loads((tmp_path / "bl" / "baselines.json").read_text())["seeds"] == [0, 1]
-    again = baselines.run(cfg, tmp_path / "bl", models=("convann",), seeds=(0,), log=lambda *a: 1 / 0)
-    assert again["runs"][0]["splits"] == res["runs"][0]["splits"]  # read back, not retrained
-    assert "| convann | 1 |" in baselines.table_md(again["summary"])
