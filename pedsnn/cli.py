@@ -22,7 +22,7 @@ COMMANDS = {
     "train": ("pedsnn.train", "train the Conv-SNN from a config"),
     "evaluate": ("pedsnn.evaluate", "evaluate a checkpoint on the test splits"),
     "audit": ("pedsnn.data.audit", "leakage audit of a split manifest or a dataset"),
-    "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols -> report"),
+    "demo": ("pedsnn.demo", "the main job: synth -> train+evaluate under both protocols (+ 2 baselines) -> report"),
     "bench": ("pedsnn.bench", "benchmarks (emulator, train, stream) -> JSON"),
     "sweep": ("pedsnn.sweep", "many training runs (conditions x seeds) on Ray, with paired statistics"),
     "predict": ("pedsnn.predict", "crossing probability per frame, e.g. streamed from a video"),

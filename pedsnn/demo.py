@@ -54,9 +54,12 @@ DEMO_SIZES = {
 # slice of cached frames
 RUN_DEFAULTS = dict(threads=1, workers=0)
 # the baselines beside the grouped Conv-SNN (separate run folders: the Conv-SNN runs are unchanged).
-# Per size, what the convann run trims to fit the budget ({} = the Conv-SNN's settings).
+# Per size, what the convann run trims ({} = the Conv-SNN's settings): an epoch of its plain torch
+# layers takes about 3x one of the Conv-SNN on its C++ kernels (68 s against 223 s side by side in
+# a `small` demo on a loaded machine), so at `small` it trains 5 of the 10 epochs and finishes
+# beside the two Conv-SNN runs, within the 10 minutes. `tiny` trims too, so the tests see it.
 BASELINES = ("convann", "events-logreg")
-BASELINE_TRIM = {"tiny": {}, "small": {}, "medium": {}, "large": {}}
+BASELINE_TRIM = {"tiny": {"epochs": 1}, "small": {"epochs": 5}, "medium": {}, "large": {}}
 
 
 def training_settings(size):
@@ -184,11 +187,14 @@ def about_text(cfg, size, seed, jobs=2):
             f"`pedsnn demo --size medium` trains 15 full epochs, `--size large` on 3x more sequences.")
 
 
-def baselines_note(size):
+def baselines_note(size, cfg):
+    """What the report says about the baselines' settings (cfg: the grouped Conv-SNN's config)."""
     trim = BASELINE_TRIM[size]
     if not trim:
         return "trained with the Conv-SNN's settings (nothing trimmed)"
-    return "convann trimmed to fit the demo's budget: " + ", ".join(f"{k} {v}" for k, v in trim.items())
+    return ("trained with the Conv-SNN's settings except, to fit the demo's budget, convann: "
+            + ", ".join(f"{k} {v} (Conv-SNN: {getattr(cfg, k)})" for k, v in trim.items())
+            + "; its plain torch layers take about 3x as long per epoch as the Conv-SNN on its C++ kernels")
 
 
 def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=True, log=print):
@@ -224,7 +230,7 @@ def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=
     t0 = time.time()
     data_roots = {d: out_dir / "data" / d for d in DOMAINS}
     report = write_demo_report(out_dir, runs, data_roots, about=about_text(cfgs[0], size, seed, jobs), timings=timings,
-                               baselines={n: out_dir / n for n in baselines}, baselines_note=baselines_note(size))
+                               baselines={n: out_dir / n for n in baselines}, baselines_note=baselines_note(size, cfgs[0]))
     metrics = {p: json.loads((d / "metrics.json").read_text()) for p, d in runs.items()}
     log(f"[demo] wrote {report} ({time.time() - t0:.0f} s)")
     baseline_metrics = {n: json.loads((out_dir / n / "metrics.json").read_text()) for n in baselines}

@@ -9,7 +9,7 @@
     DIR/sweep.yaml                         the resolved sweep (a rerun with another one is refused)
     DIR/trials/<condition>/seed-<s>/       an ordinary run folder, as `pedsnn train` writes it
     DIR/logs/<condition>-seed-<s>.log      the trial's training log
-    DIR/summary.json, DIR/report.md, DIR/sweep.png
+    DIR/summary.json, DIR/report.md, DIR/sweep.png, DIR/ops_accuracy.png
 
 Each trial is `train(cfg, run_dir, resume=True)` in a Ray task with `num_cpus=cpus_per_trial`
 (threads set to match, no loader workers). Without `--address` a local Ray runtime with the
@@ -22,7 +22,8 @@ as failed with its one-line error while the others go on.
 
 Statistics (per condition, test split, metric, over seeds): mean, sd, and a 95 % t-interval of the
 mean; against the baseline, the paired difference (same seed, same split, same data) with its
-t-interval and a paired t-test.
+t-interval and a paired t-test. Per condition also the operations per clip of its model (dense
+MACs; SynOps from the spike rates for a spiking model: OPS_NOTE) beside its combined accuracy.
 """
 
 import dataclasses
@@ -47,7 +48,7 @@ SET_BY_SWEEP = ("seed", "threads", "workers")  # per-trial keys the sweep sets i
 PRESETS = ("ablation", "baselines")
 # the presets' training budget: the demo's "small" settings cut to 8 epochs of 1000 clips so that
 # 18 one-thread ablation trials on 2 cores take under 30 minutes (about 1.5 min each); the 12
-# baselines trials (3 of them a logistic-regression fit of seconds) about 15 minutes
+# baselines trials about 15-17 minutes (convann / rgbcnn about 2x a Conv-SNN trial, events-logreg seconds)
 ABLATION_TRAINING = dict(epochs=8, max_train_clips=1000, bootstrap=1000)
 ABLATION_CONDITIONS = {
     "paper": {},
@@ -542,6 +543,7 @@ def plot_operations(out_dir, doc):
     ax.set_xscale("log")
     ax.set_xlabel("operations per clip (log)")
     ax.set_ylabel("combined test accuracy")
+    ax.set_ylim(0, 1.05)  # a t-interval of few seeds can reach past what an accuracy can be
     ax.legend(fontsize=7, loc="best")
     ax.set_title(f"mean over seeds {doc['seeds']}; error bars: 95 % CI of the mean", fontsize=9)
     _save(fig, Path(out_dir) / "ops_accuracy.png")

@@ -57,7 +57,10 @@ def test_tiny_demo_end_to_end_and_resumable(tmp_path, capfd):
         run = out / "baselines" / model
         doc = json.loads((run / "metrics.json").read_text())
         check_metrics_shape(doc, "grouped")
-        assert yaml.safe_load((run / "config.yaml").read_text())["model"] == model
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        assert cfg["model"] == model and cfg["seed"] == 42
+        if model == "convann":  # trimmed, as the report says
+            assert cfg["epochs"] == 1 and len((run / "history.csv").read_text().splitlines()) == 1 + 1
         assert (json.loads((run / "split_manifest.json").read_text())["hash"]
                 == json.loads((out / "grouped" / "split_manifest.json").read_text())["hash"])
     grouped_cfg = yaml.safe_load((out / "grouped" / "config.yaml").read_text())
@@ -66,7 +69,7 @@ def test_tiny_demo_end_to_end_and_resumable(tmp_path, capfd):
     for section in ("## Side by side", "## Leakage audit", "## Test results in the paper's layout",
                     "## Per-epoch validation", "## Spike rates per layer", "0.9583 | 0.9695",
                     "## Baselines beside the Conv-SNN (`grouped`)", "| convsnn (`grouped`) |", "| convann |",
-                    "| events-logreg |"):
+                    "| events-logreg |", "convann: epochs 1 (Conv-SNN: 2)"):
         assert section in md, section
     assert (out / "strip_jaad.png").is_file()
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)

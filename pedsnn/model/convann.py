@@ -62,7 +62,7 @@ class ConvANN(nn.Module):
     def forward(self, x):
         check_input(x, self.in_channels, type(self).__name__)
         B, T = x.shape[:2]
-        # channels-last: oneDNN's convolutions and BN run about 1.5x faster so on CPU; same maths
+        # channels-last: oneDNN's CPU convolutions and BN are faster on it; same maths
         s = x.reshape(B * T, *x.shape[2:]).contiguous(memory_format=torch.channels_last)
         for conv, bn in self.blocks():
             s = F.relu(F.max_pool2d(bn(conv(s)), 2))
