@@ -219,8 +219,8 @@ def demo(out_dir="demo", size="small", seed=0, overrides=None, jobs=2, progress=
     cfgs = [demo_config(out_dir, size, overrides, p) for p in PROTOCOLS]
     baselines = baseline_configs(out_dir, size, overrides)
     t0 = time.time()
-    # two at a time, in this order: convann (plain torch layers, about 2x a Conv-SNN run on its C++
-    # kernels) beside grouped then paper; events-logreg (seconds) last
+    # two at a time, in this order: convann (trimmed: BASELINE_TRIM) beside grouped then paper;
+    # events-logreg (seconds) last
     grouped, paper = cfgs
     order = [grouped, baselines["baselines/convann"], paper, baselines["baselines/events-logreg"]]
     per_run = train_protocols(out_dir, order, data_changed, jobs=jobs, progress=progress, log=log)

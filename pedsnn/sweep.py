@@ -48,7 +48,7 @@ SET_BY_SWEEP = ("seed", "threads", "workers")  # per-trial keys the sweep sets i
 PRESETS = ("ablation", "baselines")
 # the presets' training budget: the demo's "small" settings cut to 8 epochs of 1000 clips so that
 # 18 one-thread ablation trials on 2 cores take under 30 minutes (about 1.5 min each); the 12
-# baselines trials about 15-17 minutes (convann / rgbcnn about 2x a Conv-SNN trial, events-logreg seconds)
+# baselines trials about 15-20 minutes (convann / rgbcnn 2-3x a Conv-SNN trial, events-logreg seconds)
 ABLATION_TRAINING = dict(epochs=8, max_train_clips=1000, bootstrap=1000)
 ABLATION_CONDITIONS = {
     "paper": {},
