@@ -41,6 +41,7 @@ from . import config as config_mod
 from .atomic import atomic_path
 from .config import DOMAINS, TEST_SPLITS
 from .errors import PedsnnError
+from .runs import read_json
 
 METRICS = ("accuracy", "f1", "balanced_accuracy", "roc_auc")
 ROOT_KEYS = (*DOMAINS, "jaad_split_ids")  # what the workers must be able to read
@@ -380,15 +381,13 @@ def _metric_values(out_dir, cond, seeds, ok):
 # ---------------------------------------------------------------- operations per clip
 
 OPS_NOTE = ("operations per clip: for a non-spiking model its dense MACs (every conv / linear weight use "
-            "of one clip); for a spiking one its SynOps plus the dense MACs of the layers fed by the input "
-            "frames (conv1), where SynOps = sum over the spike-fed layers l of r_l x T x N_l x fanout_l "
-            "= sum_l r_l x MACs_l (r_l: mean spikes per neuron and timestep of the LIF layer feeding l, "
-            "from the trial's spike_rates.json, clip-weighted over the test domains; N_l its neurons; "
-            "fanout_l = 9 C_out for a 3x3 conv, out_features for a linear layer)")
+            "of one clip); for the Conv-SNN the synaptic operations its spikes triggered on the test clips "
+            "(spikes x fan-out, counted from the spikes: the `energy` block of the trial's metrics.json, "
+            "pedsnn/model/energy.py) plus the MACs of conv1, which reads the frames")
 
 
 def model_cost(cfg):
-    """{params, macs_per_layer, macs_per_clip, spike_inputs} of cfg's model. events-logreg: its
+    """{params, macs_per_layer, macs_per_clip} of cfg's model. events-logreg: its
     weights and one MAC per feature (the thresholding and counting of its 2 T + 8 statistics is not
     counted)."""
     from .model.macs import dense_macs_per_layer
@@ -397,43 +396,29 @@ def model_cost(cfg):
     model = build_model(config_mod.from_dict({"backend": "torch"}, base=cfg))  # counting needs no C++ build
     if cfg.model == "events-logreg":
         n = int(model.coef.numel())
-        return {"params": n + 1, "macs_per_layer": {"linear": n}, "macs_per_clip": n, "spike_inputs": None}
+        return {"params": n + 1, "macs_per_layer": {"linear": n}, "macs_per_clip": n}
     layers = dense_macs_per_layer(model, input_shape(cfg))
     return {"params": sum(p.numel() for p in model.parameters() if p.requires_grad), "macs_per_layer": layers,
-            "macs_per_clip": sum(layers.values()), "spike_inputs": getattr(model, "spike_inputs", None)}
-
-
-def mean_layer_rates(rates_doc):
-    """{domain: {layer: rate, "n_clips": n}} (spike_rates.json) -> {layer: clip-weighted mean rate}."""
-    n = sum(r["n_clips"] for r in rates_doc.values())
-    layers = {k for r in rates_doc.values() for k in r if k != "n_clips"}
-    return {k: sum(r[k] * r["n_clips"] for r in rates_doc.values()) / n for k in sorted(layers)}
+            "macs_per_clip": sum(layers.values())}
 
 
 def condition_operations(out_dir, sweep, cond, done_seeds):
     """Operations per clip of one condition (OPS_NOTE); None for an invalid config."""
-    from .model.macs import synops_per_clip
-
     try:
         cfg = trial_config(sweep, cond, sweep["seeds"][0], 1)
     except PedsnnError:
         return None
     cost = model_cost(cfg)
-    spike_inputs = cost.pop("spike_inputs")
     out = {"model": cfg.model, "input": cfg.input, **cost, "ops": "dense MACs", "synops_per_clip": None,
            "synops_by_seed": None}
     ops = [cost["macs_per_clip"]] * len(done_seeds)
-    if spike_inputs:
-        frame_macs = sum(v for k, v in cost["macs_per_layer"].items() if k not in spike_inputs)
-        synops = {}
-        for s in done_seeds:
-            f = trial_dir(out_dir, cond, s) / "spike_rates.json"
-            if f.is_file():
-                rates = mean_layer_rates(json.loads(f.read_text()))
-                synops[s] = synops_per_clip(cost["macs_per_layer"], rates, spike_inputs)
-        out.update(ops="SynOps + input-layer MACs", input_layer_macs_per_clip=frame_macs,
-                   synops_by_seed=synops, synops_per_clip=describe(list(synops.values())))
-        ops = [v + frame_macs for v in synops.values()]
+    energy = {s: (read_json(trial_dir(out_dir, cond, s) / "metrics.json") or {}).get("energy") for s in done_seeds}
+    energy = {s: e for s, e in energy.items() if e}
+    if energy:  # a spiking model: what its spikes triggered
+        synops = {s: e["snn_synops"] for s, e in energy.items()}
+        out.update(ops="SynOps + input-layer MACs", synops_by_seed=synops, synops_per_clip=describe(list(synops.values())),
+                   input_layer_macs_per_clip=describe([e["snn_macs"] for e in energy.values()]))
+        ops = [e["snn_synops"] + e["snn_macs"] for e in energy.values()]
     out["ops_per_clip"] = describe(ops)
     return out
 

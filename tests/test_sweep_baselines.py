@@ -9,8 +9,8 @@ import pytest
 pytest.importorskip("ray")
 
 from pedsnn import sweep as sweep_mod  # noqa: E402
-from pedsnn.model.convsnn import SPIKE_INPUTS, ConvSNN  # noqa: E402
-from pedsnn.model.macs import dense_macs_per_clip, dense_macs_per_layer, synops_per_clip  # noqa: E402
+from pedsnn.model.convsnn import ConvSNN  # noqa: E402
+from pedsnn.model.macs import dense_macs_per_clip, dense_macs_per_layer  # noqa: E402
 from test_train_fixtures import write_dataset  # noqa: E402
 
 TINY = dict(epochs=1, batch_size=8, bootstrap=20, max_train_clips=16, backend="torch")
@@ -29,16 +29,12 @@ def test_baselines_preset_conditions():
     assert all(cfg.protocol == "grouped" and cfg.epochs == 8 and cfg.max_train_clips == 1000 for cfg in cfgs.values())
 
 
-def test_synops_is_rate_times_the_dense_macs_of_each_spike_fed_layer():
+def test_dense_macs_count_every_weight_use_of_a_clip():
     layers = dense_macs_per_layer(ConvSNN(backend="torch"), (T, 1, 64, 64))
     assert sum(layers.values()) == CONV_MACS == dense_macs_per_clip(ConvSNN(backend="torch"), (T, 1, 64, 64))
     # conv2 reads lif1's 16x32x32 spikes; each spike touches 9 x 32 weights: T x N x fanout
     assert layers["conv2"] == T * (16 * 32 * 32) * (9 * 32)
     assert layers["fc1"] == T * 4096 * 256
-    rates = {"lif1": 0.1, "lif2": 0.2, "lif3": 0.0, "lif_fc": 1.0}
-    expect = 0.1 * layers["conv2"] + 0.2 * layers["conv3"] + 1.0 * layers["fc_out"]
-    assert synops_per_clip(layers, rates, SPIKE_INPUTS) == pytest.approx(expect)
-    assert synops_per_clip(layers, dict.fromkeys(rates, 1.0), SPIKE_INPUTS) == CONV_MACS - layers["conv1"]
 
 
 @pytest.mark.slow
@@ -65,15 +61,11 @@ def test_baselines_sweep_puts_operations_beside_accuracy(ray_runtime, tmp_path):
     assert ann["ops_per_clip"]["mean"] == CONV_MACS and ann["params"] == snn["params"] == 1_073_266
     assert rgb["input"] == "rgb" and rgb["macs_per_clip"] == CONV_MACS + T * 64 * 64 * 16 * 9 * 2
     assert lr["macs_per_clip"] == 2 * T + 8 and lr["params"] == 2 * T + 9
-    # SynOps per seed recomputed from that trial's spike_rates.json
+    # SynOps per seed: what the trial's spikes triggered (its metrics.json energy block)
     for s in (1, 2):
-        rates_doc = json.loads((out / "trials" / "convsnn" / f"seed-{s}" / "spike_rates.json").read_text())
-        n = sum(r["n_clips"] for r in rates_doc.values())
-        rate = {k: sum(r[k] * r["n_clips"] for r in rates_doc.values()) / n for k in SPIKE_INPUTS.values()}
-        expect = sum(rate[src] * snn["macs_per_layer"][layer] for layer, src in SPIKE_INPUTS.items())
-        assert snn["synops_by_seed"][str(s)] == pytest.approx(expect)
+        energy = json.loads((out / "trials" / "convsnn" / f"seed-{s}" / "metrics.json").read_text())["energy"]
+        assert snn["synops_by_seed"][str(s)] == pytest.approx(energy["snn_synops"])
     assert snn["synops_per_clip"]["n"] == 2
-    assert snn["ops_per_clip"]["mean"] == pytest.approx(snn["synops_per_clip"]["mean"] + snn["macs_per_layer"]["conv1"])
     assert snn["ops_per_clip"]["mean"] < CONV_MACS
 
     report = (out / "report.md").read_text()

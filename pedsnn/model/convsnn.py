@@ -42,8 +42,6 @@ N_PARAMS = 1_073_266
 POOLS = ("max", "avg")
 CHANNELS = (1, 16, 32, 64)
 LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
-# the layers fed by spikes, and the LIF layer whose spikes feed each (conv1 reads the input frames)
-SPIKE_INPUTS = {"conv2": "lif1", "conv3": "lif2", "fc1": "lif3", "fc_out": "lif_fc"}
 CL = torch.channels_last
 
 
@@ -86,8 +84,6 @@ class PaperLayers(nn.Module):
 
 class ConvSNN(PaperLayers):
     """Conv-SNN of the paper; `forward(x [B, T, 1, 64, 64] in 0..1) -> logits [B, 2]`."""
-
-    spike_inputs = SPIKE_INPUTS  # for the SynOps count (macs.synops_per_clip)
 
     def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu", pool="max"):
         if pool not in POOLS:

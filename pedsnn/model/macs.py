@@ -1,6 +1,7 @@
 """Dense multiply-accumulates per clip of a network: what a conventional (non-spiking) accelerator
 computes. For the Conv-SNN this is the upper bound its synaptic operations reach when every neuron
-spikes at every timestep; SynOps (spike-driven) need the measured spike rates.
+spikes at every timestep; the synaptic operations its spikes trigger are counted from the spikes
+themselves (pedsnn/model/energy.py).
 
 Counted with forward hooks on nn.Conv2d / nn.Linear during one forward of an all-zero clip (the
 Conv-SNN through its readable per-timestep loop, which calls the modules); BN, pooling, ReLU and
@@ -40,17 +41,3 @@ def dense_macs_per_layer(model, clip_shape):
 def dense_macs_per_clip(model, clip_shape):
     """Weight MACs of one clip of shape (T, C, H, W); 0 for a model without conv / linear layers."""
     return sum(dense_macs_per_layer(model, clip_shape).values())
-
-
-def synops_per_clip(layer_macs, rates, spike_inputs):
-    """Synaptic operations of one clip from measured spike rates:
-
-        SynOps = sum over spike-fed layers l of  r_l x T x N_l x fanout_l  =  sum_l r_l x MACs_l
-
-    r_l: mean spikes per neuron and timestep of the LIF layer feeding l, N_l its neurons, fanout_l
-    the weights each of its spikes touches (9 x C_out for a 3x3 conv with padding, out_features for
-    a linear layer), so that T x N_l x fanout_l is l's dense MAC count; `spike_inputs` = {layer:
-    LIF layer feeding it}. Layers fed by the input frames are not spike-driven and not counted here.
-    (pedsnn/model/energy.py, on another branch, counts SynOps per layer from the spikes themselves;
-    it may replace this estimate from the mean rates.)"""
-    return float(sum(rates[src] * layer_macs[layer] for layer, src in spike_inputs.items()))
