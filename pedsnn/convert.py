@@ -48,13 +48,25 @@ EMULATOR_FLOATS = [f.name for f in dataclasses.fields(EmulatorParams) if f.name 
 # inputs -> sequence jobs
 
 
+# A labels CSV names source frames: more than 10 million frames (92 hours at 30 fps), or a file
+# larger than 64 MiB, is a wrong file, not a video's labels.
+MAX_LABEL_FRAME = 10**7
+MAX_LABELS_BYTES = 64 * 2**20
+
+
 def read_labels_csv(path) -> dict:
     """`frame,label` lines (a header line is allowed) -> {frame: 0/1}."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        size = path.stat().st_size
+        if size > MAX_LABELS_BYTES:
+            raise PedsnnError(f"{path}: {size / 2**20:.0f} MiB is too large for a labels CSV "
+                              f"(at most {MAX_LABELS_BYTES // 2**20} MiB); is this the right file?")
+        lines = path.read_bytes().decode("utf-8").splitlines()
     except OSError as e:
         raise PedsnnError(f"{path}: cannot read labels CSV ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise PedsnnError(f"{path}: not a text labels CSV (byte {e.start} is not UTF-8); expected 'frame,label' lines") from None
     out, first = {}, True
     for n, line in enumerate(lines, 1):
         line = line.strip()
@@ -65,8 +77,11 @@ def read_labels_csv(path) -> dict:
             first = False
             continue  # header
         first = False
-        if len(fields) != 2 or not fields[0].isdigit() or fields[1] not in ("0", "1"):
-            raise PedsnnError(f"{path}:{n}: expected 'frame,label' with frame >= 0 and label 0 or 1, got {line!r}")
+        # ASCII digits only: str.isdigit() also accepts '²', which int() refuses
+        if len(fields) != 2 or not (fields[0].isascii() and fields[0].isdigit()) or fields[1] not in ("0", "1"):
+            raise PedsnnError(f"{path}:{n}: expected 'frame,label' with frame >= 0 and label 0 or 1, got {line[:80]!r}")
+        if len(fields[0]) > 12 or int(fields[0]) > MAX_LABEL_FRAME:
+            raise PedsnnError(f"{path}:{n}: frame {fields[0][:20]} is beyond {MAX_LABEL_FRAME} (no video is that long)")
         if int(fields[0]) in out:
             raise PedsnnError(f"{path}:{n}: frame {fields[0]} labelled twice")
         out[int(fields[0])] = int(fields[1])

@@ -79,6 +79,9 @@ def main(args):
         return 0
     if not rows:
         raise PedsnnError(f"{args.source}: no DVS frames to predict on")
+    if all(r[3] == "" for r in rows):
+        raise PedsnnError(f"{args.source}: only {len(rows)} DVS frame(s) per sequence at most; the model needs "
+                          f"T = {cfg.T} frames for one prediction (a longer input, or --max-frames >= {cfg.T})")
     lat = np.array([float(r[4]) for r in rows if r[3] != ""]) if args.stream else []
     if len(lat):
         print(f"# {len(lat)} windows: model latency p50 {np.percentile(lat, 50):.2f} ms, "
@@ -260,9 +263,12 @@ def event_file_frames(path, fps=None, sensor_size=None):
             n -= 1
     if n < 1:
         raise PedsnnError(f"{path}: no events after t = 0, nothing to render")
+    # from the first event's frame (floor: at most one empty frame before it), not from t = 0: a
+    # camera's absolute times (~900 s) would otherwise give thousands of empty frames first
+    first = min(n, max(1, int(np.floor(float(events["t"].min()) * fps))))
     times = np.arange(n + 1) / fps
     block = 256  # frames rendered per call, so a long file never holds all frames at full size
-    for lo in range(0, n, block):
+    for lo in range(first - 1, n, block):
         hi = min(n, lo + block)
         for k, f in enumerate(render.to_source_frames(events, times[lo:hi + 1], width, height)):
             yield lo + k + 1, None, _resize(f)
@@ -271,7 +277,10 @@ def event_file_frames(path, fps=None, sensor_size=None):
 def rgb_frames(path, fps=None, seed=0):
     """RGB video / frame folder -> emulated events -> SOURCE frames, one per source frame after the
     first, with the emulation of `pedsnn convert` (half the input size, the paper's parameters)."""
-    src = open_source(path, fps=fps)
-    for step in emulate_frames(src, ConvertParams(src.fps, seed=seed), path):
-        if step.dvs is not None:
-            yield step.index, None, _resize(step.dvs)
+    src = open_source(path, fps=fps)  # here, not in the generator: a bad file fails before any output
+
+    def frames():
+        for step in emulate_frames(src, ConvertParams(src.fps, seed=seed), path):
+            if step.dvs is not None:
+                yield step.index, None, _resize(step.dvs)
+    return frames()

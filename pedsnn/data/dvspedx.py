@@ -95,7 +95,13 @@ def _is_image(name):
 
 def _read_folder(folder: Path, root: Path, domain: str) -> SequenceSource | None:
     """The sequence in `folder`, or None when it holds no frame."""
-    entries = sorted((e for e in os.scandir(folder) if e.is_file()), key=lambda e: e.name)
+    entries = sorted(os.scandir(folder), key=lambda e: e.name)
+    # is_file() is False for a symlink whose target is gone: skipping it would drop a frame unseen
+    dangling = [e.name for e in entries if e.is_symlink() and not os.path.exists(e.path) and _is_image(e.name)]
+    if dangling:
+        raise PedsnnError(f"{folder}: frame links whose target is missing: {', '.join(dangling[:10])}"
+                          f"{f' ({len(dangling)} in all)' if len(dangling) > 10 else ''}; restore or remove them")
+    entries = [e for e in entries if e.is_file()]
     parsed, bad = [], []
     for e in entries:
         fn = parse_frame_name(e.name)

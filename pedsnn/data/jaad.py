@@ -24,6 +24,7 @@ from ..errors import PedsnnError
 SPLITS = ("train", "val", "test")
 SPLIT_NAMES = ("default", "high_visibility", "all_videos")
 CROSS_VALUES = {"not-crossing": 0, "crossing": 1}
+MAX_META = 10**7  # frames or pixels: anything larger is a damaged file, not a video
 VIDEO_ID = re.compile(r"video_\d{4}$")
 
 
@@ -50,6 +51,24 @@ def _meta_int(task, path, xml_path):
         raise PedsnnError(f"{xml_path}: <meta><task><{path}> missing or not an integer ({text!r})") from None
 
 
+def _box_frame(box, attrs, xml_path):
+    """The box's frame number; a box without one, or with a negative size, is a damaged file."""
+    where = f"{xml_path}: pedestrian {attrs.get('id')} box"
+    text = box.get("frame")
+    try:
+        frame = int(text)
+    except (TypeError, ValueError):
+        raise PedsnnError(f"{where}: frame={text!r} is missing or not an integer; the annotation file is damaged") from None
+    coords = {k: box.get(k) for k in ("xtl", "ytl", "xbr", "ybr") if box.get(k) is not None}
+    try:
+        xtl, ytl, xbr, ybr = (float(coords.get(k, 0)) for k in ("xtl", "ytl", "xbr", "ybr"))
+    except ValueError:
+        raise PedsnnError(f"{where} at frame {frame}: corners {coords} are not numbers") from None
+    if len(coords) == 4 and not (xbr >= xtl and ybr >= ytl):
+        raise PedsnnError(f"{where} at frame {frame}: negative size (xtl={xtl:g}, ytl={ytl:g}, xbr={xbr:g}, ybr={ybr:g})")
+    return frame
+
+
 def read_video_annotation(xml_path) -> JaadVideo:
     """Parse one `annotations/video_XXXX.xml` into metadata and per-frame crossing labels."""
     xml_path = Path(xml_path)
@@ -57,6 +76,8 @@ def read_video_annotation(xml_path) -> JaadVideo:
         root = ET.parse(xml_path).getroot()
     except FileNotFoundError:
         raise PedsnnError(f"{xml_path}: annotation file not found") from None
+    except OSError as e:
+        raise PedsnnError(f"{xml_path}: cannot read annotation file ({e.strerror or e})") from None
     except ET.ParseError as e:
         raise PedsnnError(f"{xml_path}: not valid XML ({e})") from None
     task = root.find("meta/task")
@@ -65,6 +86,9 @@ def read_video_annotation(xml_path) -> JaadVideo:
     n_frames = _meta_int(task, "size", xml_path)
     width = _meta_int(task, "original_size/width", xml_path)
     height = _meta_int(task, "original_size/height", xml_path)
+    for name, value, low in (("size", n_frames, 0), ("original_size/width", width, 1), ("original_size/height", height, 1)):
+        if not low <= value <= MAX_META:
+            raise PedsnnError(f"{xml_path}: <meta><task><{name}> is {value}, expected {low}..{MAX_META}")
     vid = task.findtext("name") or xml_path.stem
 
     labels = np.zeros(n_frames, np.uint8)
@@ -79,7 +103,7 @@ def read_video_annotation(xml_path) -> JaadVideo:
                     f"{xml_path}: pedestrian {attrs.get('id')} frame {box.get('frame')}: "
                     f"cross={cross!r}, expected one of {', '.join(CROSS_VALUES)}"
                 )
-            frame = int(box.get("frame"))
+            frame = _box_frame(box, attrs, xml_path)
             if not 0 <= frame < n_frames:
                 raise PedsnnError(f"{xml_path}: box at frame {frame} outside the video's {n_frames} frames")
             if CROSS_VALUES[cross]:

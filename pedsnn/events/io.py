@@ -45,8 +45,22 @@ def _check_events(events, path):
     return t
 
 
+def _numeric(a, name, path, integral=False):
+    """`a` as a 1-D real array; a foreign file's strings, compounds or NaNs are named, not crashed on."""
+    a = np.asarray(a)
+    if a.dtype.kind not in "iubf":
+        raise PedsnnError(f"{path}: '{name}' holds {a.dtype} values, expected numbers")
+    if a.dtype.kind == "f" and len(a) and not np.all(np.isfinite(a)):
+        raise PedsnnError(f"{path}: '{name}' holds non-finite values")
+    if integral and a.dtype.kind == "f" and len(a) and np.any(a != np.round(a)):
+        raise PedsnnError(f"{path}: '{name}' holds non-integer values")
+    return a
+
+
 def _as_events(t, x, y, p01_or_pm1, path):
-    p = np.asarray(p01_or_pm1).astype(np.int64)
+    t = _numeric(t, "t", path).astype(np.float64)
+    x, y = _numeric(x, "x", path, integral=True), _numeric(y, "y", path, integral=True)
+    p = _numeric(p01_or_pm1, "p", path, integral=True).astype(np.int64)
     if len(p) and not np.all((p == 0) | (p == 1) | (p == -1)):
         raise PedsnnError(f"{path}: polarities must be 0/1 or -1/+1, found {np.unique(p)[:5].tolist()}")
     if len(p) and (np.any(np.asarray(x) > 65535) or np.any(np.asarray(y) > 65535)
@@ -56,6 +70,17 @@ def _as_events(t, x, y, p01_or_pm1, path):
     ev["t"], ev["x"], ev["y"] = t, x, y
     ev["p"] = np.where(p > 0, 1, -1)
     return ev
+
+
+def _frame_idx(fi, n_events, path):
+    """A file's frame_idx: 1-D non-decreasing event counts in 0..n_events (int64)."""
+    fi = np.asarray(fi)
+    if fi.ndim != 1:
+        raise PedsnnError(f"{path}: 'frame_idx' has shape {fi.shape}, expected a 1-D array")
+    fi = _numeric(fi, "frame_idx", path, integral=True)
+    if fi.ndim != 1 or (len(fi) and (fi.min() < 0 or fi.max() > n_events or np.any(np.diff(fi.astype(np.int64)) < 0))):
+        raise PedsnnError(f"{path}: 'frame_idx' must be a non-decreasing 1-D array of event counts in 0..{n_events}")
+    return fi.astype(np.int64)
 
 
 def _rows(events, path):
@@ -117,21 +142,39 @@ def read_h5(path, with_frame_idx=False):
         f = h5py.File(path, "r")
     except OSError as e:
         raise PedsnnError(f"{path}: not a readable HDF5 file ({e})") from None
-    with f:
-        if "events" not in f or not isinstance(f["events"], h5py.Dataset):
-            raise PedsnnError(f"{path}: no 'events' dataset (expected v2e's layout: N x 4 [t_us, x, y, p])")
-        ds = f["events"]
-        if ds.ndim != 2 or ds.shape[1] != 4:
-            raise PedsnnError(f"{path}: 'events' has shape {ds.shape}, expected N x 4 [t_us, x, y, p]")
-        rows = ds[()]
-        t = rows[:, 0].astype(np.float64) / 1e6
-        if "events_t" in f and f["events_t"].shape == (len(rows),):
-            t = f["events_t"][()].astype(np.float64)
-        if len(rows) and np.any(rows[:, 3] > 1):
-            raise PedsnnError(f"{path}: 'events' polarity column must hold 0 or 1")
-        events = _as_events(t, rows[:, 1], rows[:, 2], rows[:, 3], path)
-        frame_idx = f["frame_idx"][()].astype(np.int64) if "frame_idx" in f else None
+    try:
+        with f:
+            events, frame_idx = _read_h5_datasets(f, path)
+    except PedsnnError:
+        raise
+    except (OSError, ValueError, TypeError, KeyError, RuntimeError) as e:  # damaged chunks, odd types
+        raise PedsnnError(f"{path}: damaged or foreign HDF5 event file ({type(e).__name__}: {e})") from None
     return (events, frame_idx) if with_frame_idx else events
+
+
+def _dataset(f, name, path):
+    obj = f.get(name)
+    if obj is not None and not isinstance(obj, h5py.Dataset):
+        raise PedsnnError(f"{path}: '{name}' is not a dataset")
+    return obj
+
+
+def _read_h5_datasets(f, path):
+    ds = _dataset(f, "events", path)
+    if ds is None:
+        raise PedsnnError(f"{path}: no 'events' dataset (expected v2e's layout: N x 4 [t_us, x, y, p])")
+    if ds.ndim != 2 or ds.shape[1] != 4:
+        raise PedsnnError(f"{path}: 'events' has shape {ds.shape}, expected N x 4 [t_us, x, y, p]")
+    rows = _numeric(ds[()].reshape(-1), "events", path).reshape(-1, 4)
+    t = rows[:, 0].astype(np.float64) / 1e6
+    exact = _dataset(f, "events_t", path)
+    if exact is not None and exact.shape == (len(rows),):
+        t = _numeric(exact[()], "events_t", path)
+    if len(rows) and np.any((rows[:, 3] != 0) & (rows[:, 3] != 1)):
+        raise PedsnnError(f"{path}: 'events' polarity column must hold 0 or 1")
+    events = _as_events(t, rows[:, 1], rows[:, 2], rows[:, 3], path)
+    fi = _dataset(f, "frame_idx", path)
+    return events, None if fi is None else _frame_idx(fi[()], len(events), path)
 
 
 def write_npz(path, events, frame_idx=None):
@@ -157,14 +200,16 @@ def read_npz(path, with_frame_idx=False):
             if missing:
                 raise PedsnnError(f"{path}: missing arrays {sorted(missing)} (expected t, x, y, p)")
             t, x, y, p = (d[k] for k in ("t", "x", "y", "p"))
-            frame_idx = d["frame_idx"].astype(np.int64) if "frame_idx" in d.files else None
+            frame_idx = d["frame_idx"] if "frame_idx" in d.files else None
     except PedsnnError:
         raise
     except Exception as e:  # zipfile / pickle / format errors: a bad file, not a bug
         raise PedsnnError(f"{path}: not a readable NPZ event file ({e})") from None
     if not (t.ndim == x.ndim == y.ndim == p.ndim == 1 and len(t) == len(x) == len(y) == len(p)):
         raise PedsnnError(f"{path}: arrays t, x, y, p must be 1-D of equal length")
-    events = _as_events(t.astype(np.float64), x, y, p, path)
+    events = _as_events(t, x, y, p, path)
+    if frame_idx is not None:
+        frame_idx = _frame_idx(frame_idx, len(events), path)
     return (events, frame_idx) if with_frame_idx else events
 
 

@@ -39,7 +39,13 @@ def _natural_key(path):
 
 def list_frame_files(folder) -> list[Path]:
     """The image files of a frame folder in numeric order (sub-folders and other files ignored)."""
-    return sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file()), key=_natural_key)
+    images = [p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_EXTS]
+    # is_file() is False for a symlink whose target is gone: skipping it would shift later frames' labels
+    dangling = [p.name for p in images if p.is_symlink() and not p.exists()]
+    if dangling:
+        raise PedsnnError(f"{folder}: frame links whose target is missing: {', '.join(sorted(dangling)[:10])}"
+                          f"{f' ({len(dangling)} in all)' if len(dangling) > 10 else ''}; restore or remove them")
+    return sorted((p for p in images if p.is_file()), key=_natural_key)
 
 
 class FrameSource:
@@ -103,6 +109,8 @@ class VideoSource(FrameSource):
         super().__init__(path, fps, on_corrupt, max_frames)
         if not self.path.is_file():
             raise PedsnnError(f"{self.path}: video file not found")
+        if _is_text(self.path):  # FFmpeg "plays" text files (its tty demuxer): frames of rendered characters
+            raise PedsnnError(f"{self.path}: cannot read this video: it is a text file; pass a video file or a folder of frames")
         cap = self._open()
         try:
             ok, frame = cap.read()
@@ -111,6 +119,9 @@ class VideoSource(FrameSource):
             self.height, self.width = frame.shape[:2]
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
             self.n_frames = count if count > 0 else None
+            # OpenCV decodes a truncated GIF's last frame with only a log line (the rest garbage): a
+            # GIF without its trailer byte ';' was cut off, and its last frame counts as corrupt
+            self.incomplete = self.n_frames - 1 if self.n_frames and _gif_truncated(self.path) else None
             if self.fps is None:
                 native = cap.get(cv2.CAP_PROP_FPS)
                 if not (math.isfinite(native) and native > 0):
@@ -137,6 +148,9 @@ class VideoSource(FrameSource):
                     if self.n_frames is None or i >= self.n_frames:
                         break  # the end of the video
                     self._corrupt(i, f"{self.path}: frame {i} of {self.n_frames} cannot be decoded (corrupt or truncated video)")
+                elif i == self.incomplete:
+                    self._corrupt(i, f"{self.path}: frame {i} of {self.n_frames} is incomplete (the GIF ends "
+                                     "without its trailer: a truncated file)")
                 else:
                     self._check_size(frame, f"{self.path} frame {i}")
                     self.n_read += 1
@@ -177,6 +191,32 @@ class FolderSource(FrameSource):
             self._check_size(frame, str(f))
             self.n_read += 1
             yield i, frame
+
+
+def _is_text(path):
+    """True when the first 4 KiB are UTF-8 text without NUL bytes (every video container has binary headers)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError as e:
+        raise PedsnnError(f"{path}: cannot read ({e.strerror or e})") from None
+    if not head or b"\0" in head:
+        return False
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        return e.start >= len(head) - 3  # a character cut at the 4 KiB edge is still text
+    return True
+
+
+def _gif_truncated(path):
+    """True for a GIF file whose last byte (trailing zero padding aside) is not the trailer 0x3B."""
+    with open(path, "rb") as f:
+        if f.read(3) != b"GIF":
+            return False
+        f.seek(0, 2)
+        f.seek(max(0, f.tell() - 4096))
+        return f.read().rstrip(b"\0")[-1:] != b";"
 
 
 def _imread(path):

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .convsnn import CHANNELS
+from .convsnn import CHANNELS, check_input
 
 N_PARAMS = 1_073_266
 
@@ -67,9 +67,3 @@ class ConvANN(nn.Module):
             s = F.relu(F.max_pool2d(bn(conv(s)), 2))
         s = F.relu(self.bn_fc(self.fc1(s.flatten(1))))
         return self.fc_out(s).view(B, T, -1).mean(1)
-
-
-def check_input(x, channels, name):
-    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != channels or tuple(x.shape[3:]) != (64, 64):
-        shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
-        raise ValueError(f"{name} expects x of shape [B, T, {channels}, 64, 64], got {shape}")

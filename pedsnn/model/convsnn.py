@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import InputShapeError
 from . import backend as backends
 from . import fused
 from .lif import PAPER, LIFParams, lif_sequence, lif_step, lif_step_fused
@@ -273,10 +274,12 @@ def mean_rates(spikes):
     return {k: sum(float(s.sum()) for s in v) / sum(s.numel() for s in v) for k, v in spikes.items()}
 
 
-def check_input(x):
-    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != 1 or tuple(x.shape[3:]) != (64, 64):
+def check_input(x, channels=1, name="ConvSNN"):
+    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != channels or tuple(x.shape[3:]) != (64, 64):
         shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
-        raise ValueError(f"ConvSNN expects x of shape [B, T, 1, 64, 64], got {shape}")
+        raise InputShapeError(f"{name} expects x of shape [B, T, {channels}, 64, 64], got {shape}")
+    if x.shape[0] < 1 or x.shape[1] < 1:  # the time loop and BatchNorm need one frame of one clip
+        raise InputShapeError(f"{name} needs B >= 1 clips of T >= 1 frames, got B = {x.shape[0]}, T = {x.shape[1]}")
 
 
 def _record(spikes, name, ss):

@@ -1,8 +1,9 @@
 """Where and how the C++ kernels are built: a cache folder per kernel source, under a lock.
 
 `build_dir(sources, flags)`: `$PEDSNN_KERNEL_CACHE` (default ~/.cache/pedsnn/kernels) /
-`<sha>`, the hash of the sources, the compiler flags and the torch version, so two checkouts with
-the same sources share one build and a changed source never loads an old one.
+`<sha>`, the hash of the sources, their paths, the compiler flags and the torch version, so a
+changed source never loads an old one. Per checkout: torch's build.ninja names the source paths,
+so two checkouts sharing one folder would rebuild in turn (ninja sees other paths each time).
 
 `build_lock(folder)`: our fcntl lock (pedsnn.locks) around torch's build. torch's own lock is a
 plain file that a killed build leaves behind, after which every later build waits forever; while
@@ -32,6 +33,7 @@ def build_dir(sources, flags) -> Path:
     h = hashlib.sha256()
     for p in sources:
         h.update(Path(p).read_bytes())
+        h.update(str(Path(p).resolve()).encode())
     h.update(repr((list(flags), torch.__version__)).encode())
     return cache_root() / h.hexdigest()[:16]
 
