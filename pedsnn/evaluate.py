@@ -33,7 +33,7 @@ from sklearn import metrics as skm
 from tqdm import tqdm
 
 from . import config as config_mod
-from . import report
+from . import ood, report
 from .config import DOMAINS, TEST_SPLITS
 from .data import manifest as manifest_mod
 from .data.datasets import make_loader, prepare
@@ -262,11 +262,25 @@ def evaluate(checkpoint, out_dir=None, overrides=None, progress=True, force=Fals
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest_mod.write(prep.manifest, out_dir / "split_manifest.json")
     splits = evaluate_model(model, prep.test, cfg, progress=progress)
+    warn_if_unlike_training(state.get("data_stats"), model, prep.test, cfg, checkpoint)
     doc = metrics_document(cfg, int(state["epoch"]), prep.audit, splits, model.backend)
     write_json(out_dir / "metrics.json", doc)
     report.plot_split_bars(splits, out_dir / "split_bars.png", title=f"({cfg.protocol}, {checkpoint.name})")
     report.plot_confusions(splits, out_dir / "confusion.png", title=f"{cfg.protocol} protocol, {checkpoint.name}")
     return doc
+
+
+def warn_if_unlike_training(stats, model, test_sets, cfg, checkpoint):
+    """A DataWarning per test domain whose frames or spike rates lie far from the training data's."""
+    if not stats:
+        return
+    for domain, ds in test_sets.items():
+        if ds is None or len(ds) == 0:
+            continue
+        x = ood.sample_clips(ds, cfg.seed)
+        if x.shape[2] == 1:
+            ood.warn_if_far(stats, f"{checkpoint} on the {domain} test clips", shares=ood.active_shares(x),
+                            rates=ood.spike_rates(model, x))
 
 
 def _progress(it, desc):

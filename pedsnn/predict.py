@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from . import ood
 from .atomic import atomic_path
 from .data import cache, dvspedx
 from .errors import PedsnnError
@@ -36,7 +37,7 @@ from .events import io, render
 from .events.convert import ConvertParams, emulate_frames, parse_size
 from .events.sources import open_source
 from .model.stream import StreamingPredictor
-from .runs import load_model
+from .runs import load_checkpoint, model_from_checkpoint
 
 KINDS = ("auto", "dvs", "events", "rgb")
 EVENT_SUFFIXES = (".h5", ".hdf5", ".npz")
@@ -65,12 +66,15 @@ def main(args):
     if args.threads < 1:
         raise PedsnnError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
-    model, cfg = load_model(args.checkpoint, args.device)
+    state = load_checkpoint(args.checkpoint)
+    model, cfg = model_from_checkpoint(state, args.checkpoint, args.device)
     if cfg.input != "dvs" or (args.stream and cfg.model != "convsnn"):
         raise PedsnnError(f"{args.checkpoint}: a {cfg.model} model; predict feeds DVS frames"
                           + (" and --stream needs the Conv-SNN" if cfg.input == "dvs" else ""))
     size = parse_size(args.sensor_size, "--sensor-size") if args.sensor_size else None
     sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=size, seed=args.seed)
+    shares = []  # each frame's active share, for the comparison with the training data
+    sequences = [(name, _recording(frames, shares)) for name, frames in sequences]
     header = ["sequence", "frame", "label", "p_crossing"] + (["latency_ms", "total_ms"] if args.stream else [])
     try:
         rows = print_rows(model, sequences, cfg.T, args, header)
@@ -79,6 +83,7 @@ def main(args):
         return 0
     if not rows:
         raise PedsnnError(f"{args.source}: no DVS frames to predict on")
+    ood.warn_if_far(state.get("data_stats"), args.source, shares=shares)
     if all(r[3] == "" for r in rows):
         raise PedsnnError(f"{args.source}: only {len(rows)} DVS frame(s) per sequence at most; the model needs "
                           f"T = {cfg.T} frames for one prediction (a longer input, or --max-frames >= {cfg.T})")
@@ -115,6 +120,12 @@ def print_rows(model, sequences, T, args, header):
             out.writerow(row)
             rows.append(row)
     return rows
+
+
+def _recording(frames, shares):
+    for item in frames:
+        shares.append(float(ood.active_shares(item[2][None] / 255.0)[0]))
+        yield item
 
 
 # --- running the model ---------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from sklearn import metrics as skm
 from tqdm import tqdm
 
 from . import config as config_mod
-from . import report
+from . import ood, report
 from .data import manifest as manifest_mod
 from .data.datasets import make_loader, prepare
 from .errors import PedsnnError
@@ -293,7 +293,8 @@ def _train(cfg, run_dir, resume, progress, log, rank=0, world=1, device=None):
                 "early_stop": dict(early), "rng": rng_state(), "history": history}
         if rank == 0 and improved:  # best before last: a kill in between re-runs this epoch and rewrites best.pt
             save_checkpoint({"model": ckpt["model"], "config": ckpt["config"], "epoch": epoch,
-                             "data_hash": data_hash, "val": val}, run.best)
+                             "data_hash": data_hash, "val": val,
+                             "data_stats": ood.training_stats(model, prep.train, cfg.seed)}, run.best)
         if rank == 0:
             save_checkpoint(ckpt, run.last)
             write_history(history, run.history)
@@ -326,6 +327,7 @@ def fit_events_logreg(cfg, prep, run, data_hash, progress=True, log=print):
                 "seconds": round(time.time() - t0, 2)}]
     early = {"best_accuracy": val["val_accuracy"], "best_epoch": 1, "stopped": logreg.FIT_NOTE}
     best = {"model": model.state_dict(), "config": dataclasses.asdict(cfg), "epoch": 1, "data_hash": data_hash,
+            "data_stats": ood.training_stats(model, prep.train, cfg.seed),
             "val": val}
     save_checkpoint(best, run.best)
     save_checkpoint({**best, "optimizer": {}, "scheduler": {}, "early_stop": early, "rng": rng_state(),
