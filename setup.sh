@@ -15,3 +15,5 @@ PY=${PYTHON:-python3}
 # Ray: `pedsnn sweep` and `pedsnn convert --ray` (imported only there); the torch pin keeps pip from
 # replacing torch
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" "ray==2.60.0"
+# property-based fuzzing of the readers in tests/faults (also in the pyproject test extra)
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" "hypothesis==6.173.3"

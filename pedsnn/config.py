@@ -174,7 +174,9 @@ def from_dict(d: dict, base: Config | None = None, source: str = "config") -> Co
     for old, (new, mapping) in LEGACY.items():  # configs saved by earlier versions
         if old in d:
             v = d.pop(old)
-            d.setdefault(new, mapping.get(v, v))
+            if not isinstance(v, bool):
+                raise PedsnnError(f"{source}: config key '{old}' (now '{new}'): expected true/false, got {v!r}")
+            d.setdefault(new, mapping[v])
     for k, v in d.items():
         if k not in types:
             raise PedsnnError(f"{source}: unknown config key '{k}'")
@@ -190,7 +192,7 @@ def load(path=None, overrides: dict | None = None) -> Config:
     except FileNotFoundError:
         raise PedsnnError(f"{path}: config file not found") from None
     except yaml.YAMLError as e:
-        raise PedsnnError(f"{path}: not valid YAML ({e})") from None
+        raise PedsnnError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
     if not isinstance(d, dict):
         raise PedsnnError(f"{path}: expected a mapping of config keys")
     cfg = from_dict(d, source=str(path))
