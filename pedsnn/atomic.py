@@ -7,24 +7,30 @@ accepted a short write is an error, not a truncated file.
 """
 
 import errno
+import glob
 import os
 import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import PedsnnError
+from .locks import is_stale
 
 
 @contextmanager
 def atomic_path(path):
     """Yield a temporary path for `path` (file or directory); rename it into place on success.
 
-    On an exception the temporary is removed and any existing `path` is left untouched.
+    On an exception the temporary is removed and any existing `path` is left untouched. Temporaries
+    of `path` that a killed process left (`.NAME.tmp-PID`, PID gone) are removed; a live one is not.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     _remove(tmp)
+    for old in path.parent.glob(f".{glob.escape(path.name)}.tmp-*"):  # left by a killed writer
+        if is_stale(old):
+            _remove(old)
     try:
         yield tmp
         sync(tmp)
