@@ -138,6 +138,6 @@ def test_predict_on_the_camera_file_equals_predict_on_its_frames(tmp_path, check
     capsys.readouterr()
     rc, folder, _ = run_predict([checkpoint, tmp_path / "seq"], capsys)
     assert rc == 0 and [r[3] for r in folder[1:]] == [r[3] for r in body]
-    # no --fps: 30 frames/s, 3 frames, fewer than one window
-    rc, rows30, _ = run_predict([checkpoint, RAW], capsys)
-    assert rc == 0 and [r[1] for r in rows30[1:]] == ["1", "2", "3"]
+    # no --fps: 30 frames/s, 3 frames, fewer than one window: an error saying so, not an empty result
+    rc, rows30, err = run_predict([checkpoint, RAW], capsys)
+    assert rc == 1 and "only 3 DVS frame(s)" in err and "the model needs T = 9 frames" in err
