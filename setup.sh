@@ -21,3 +21,5 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" onnx==1.23.2 onnxruntime==1.31.1 onnxscript==0.7.2 \
     nir==1.0.8 loguru==0.7.3
 .venv/bin/python -m pip install -q --no-deps nirtorch==2.6 snntorch==1.0.0 spikingjelly==2.0.0
+# property-based fuzzing of the readers in tests/faults (also in the pyproject test extra)
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" "hypothesis==6.173.3"

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from . import ood
 from .atomic import atomic_path
 from .data import cache, dvspedx
 from .errors import PedsnnError
@@ -36,7 +37,7 @@ from .events import io, render
 from .events.convert import ConvertParams, emulate_frames, parse_size
 from .events.sources import open_source
 from .model.stream import StreamingPredictor
-from .runs import load_model
+from .runs import load_checkpoint, model_from_checkpoint
 
 KINDS = ("auto", "dvs", "events", "rgb")
 EVENT_SUFFIXES = (".h5", ".hdf5", ".npz")
@@ -65,12 +66,15 @@ def main(args):
     if args.threads < 1:
         raise PedsnnError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
-    model, cfg = load_model(args.checkpoint, args.device)
+    state = load_checkpoint(args.checkpoint)
+    model, cfg = model_from_checkpoint(state, args.checkpoint, args.device)
     if cfg.input != "dvs" or (args.stream and cfg.model != "convsnn"):
         raise PedsnnError(f"{args.checkpoint}: a {cfg.model} model; predict feeds DVS frames"
                           + (" and --stream needs the Conv-SNN" if cfg.input == "dvs" else ""))
     size = parse_size(args.sensor_size, "--sensor-size") if args.sensor_size else None
     sequences = open_sequences(args.source, args.kind, fps=args.fps, sensor_size=size, seed=args.seed)
+    shares = []  # each frame's active share, for the comparison with the training data
+    sequences = [(name, _recording(frames, shares)) for name, frames in sequences]
     header = ["sequence", "frame", "label", "p_crossing"] + (["latency_ms", "total_ms"] if args.stream else [])
     try:
         rows = print_rows(model, sequences, cfg.T, args, header)
@@ -79,6 +83,10 @@ def main(args):
         return 0
     if not rows:
         raise PedsnnError(f"{args.source}: no DVS frames to predict on")
+    ood.warn_if_far(state.get("data_stats"), args.source, shares=shares)
+    if all(r[3] == "" for r in rows):
+        raise PedsnnError(f"{args.source}: only {len(rows)} DVS frame(s) per sequence at most; the model needs "
+                          f"T = {cfg.T} frames for one prediction (a longer input, or --max-frames >= {cfg.T})")
     lat = np.array([float(r[4]) for r in rows if r[3] != ""]) if args.stream else []
     if len(lat):
         print(f"# {len(lat)} windows: model latency p50 {np.percentile(lat, 50):.2f} ms, "
@@ -112,6 +120,12 @@ def print_rows(model, sequences, T, args, header):
             out.writerow(row)
             rows.append(row)
     return rows
+
+
+def _recording(frames, shares):
+    for item in frames:
+        shares.append(float(ood.active_shares(item[2][None] / 255.0)[0]))
+        yield item
 
 
 # --- running the model ---------------------------------------------------------------------------
@@ -260,9 +274,12 @@ def event_file_frames(path, fps=None, sensor_size=None):
             n -= 1
     if n < 1:
         raise PedsnnError(f"{path}: no events after t = 0, nothing to render")
+    # from the first event's frame (floor: at most one empty frame before it), not from t = 0: a
+    # camera's absolute times (~900 s) would otherwise give thousands of empty frames first
+    first = min(n, max(1, int(np.floor(float(events["t"].min()) * fps))))
     times = np.arange(n + 1) / fps
     block = 256  # frames rendered per call, so a long file never holds all frames at full size
-    for lo in range(0, n, block):
+    for lo in range(first - 1, n, block):
         hi = min(n, lo + block)
         for k, f in enumerate(render.to_source_frames(events, times[lo:hi + 1], width, height)):
             yield lo + k + 1, None, _resize(f)
@@ -271,7 +288,10 @@ def event_file_frames(path, fps=None, sensor_size=None):
 def rgb_frames(path, fps=None, seed=0):
     """RGB video / frame folder -> emulated events -> SOURCE frames, one per source frame after the
     first, with the emulation of `pedsnn convert` (half the input size, the paper's parameters)."""
-    src = open_source(path, fps=fps)
-    for step in emulate_frames(src, ConvertParams(src.fps, seed=seed), path):
-        if step.dvs is not None:
-            yield step.index, None, _resize(step.dvs)
+    src = open_source(path, fps=fps)  # here, not in the generator: a bad file fails before any output
+
+    def frames():
+        for step in emulate_frames(src, ConvertParams(src.fps, seed=seed), path):
+            if step.dvs is not None:
+                yield step.index, None, _resize(step.dvs)
+    return frames()

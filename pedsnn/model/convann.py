@@ -16,7 +16,7 @@ one batch and BN normalises over all of them (the SNN's BN normalises each times
 import torch
 import torch.nn.functional as F
 
-from .convsnn import PaperLayers
+from .convsnn import PaperLayers, check_input
 
 N_PARAMS = 1_073_266
 
@@ -43,9 +43,3 @@ class ConvANN(PaperLayers):
             s = F.relu(F.max_pool2d(bn(conv(s)), 2))
         s = F.relu(self.bn_fc(self.fc1(s.flatten(1))))
         return self.fc_out(s).view(B, T, -1).mean(1)
-
-
-def check_input(x, channels, name):
-    if not torch.is_tensor(x) or x.dim() != 5 or x.shape[2] != channels or tuple(x.shape[3:]) != (64, 64):
-        shape = list(x.shape) if torch.is_tensor(x) else type(x).__name__
-        raise ValueError(f"{name} expects x of shape [B, T, {channels}, 64, 64], got {shape}")
