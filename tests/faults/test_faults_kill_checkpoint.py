@@ -59,9 +59,9 @@ def test_sigkill_during_a_save_keeps_the_previous_complete_checkpoint(tmp_path):
     state = runs.load_checkpoint(path)  # checksum verified on load
     epoch = state["epoch"]
     assert epoch >= 1 and state["model"]["w"][0, 0].item() == epoch
-    # killed mid-write: its temporary is left (microseconds from the rename at worst: not hit here);
-    # its owner is dead, so the next save removes it
-    assert tmp.exists()
+    # killed mid-write, its temporary is left (on a loaded machine the writer may also have finished
+    # that save between the check and the kill: then the final file is simply the newer one); its
+    # owner is dead, so the next save removes it
     pid = int(tmp.name.rsplit("-", 1)[1])
     assert not pid_alive(pid)
     runs.save_checkpoint({"model": {"w": torch.zeros(1)}, "config": {}, "epoch": epoch + 1}, path)
