@@ -489,7 +489,7 @@ def baselines_md(rows, note=""):
     L += ["", "One seed each (the demo's), the `grouped` protocol, the same data, splits, oversampling, augmentation "
           "and evaluation as the Conv-SNN; `convann` is its layers with ReLU in place of LIF, `events-logreg` a "
           "logistic regression on per-clip event statistics (one fit; *epochs* counts it as 1). CIs are bootstrap "
-          "intervals over the test clips, not over seeds: `pedsnn sweep --preset baselines` gives 3 seeds with "
+          "intervals resampling the test sequences, not seeds: `pedsnn sweep --preset baselines` gives 3 seeds with "
           "paired differences." + (f" The baselines were {note}." if note else "")]
     return "\n".join(L)
 
