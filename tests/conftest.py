@@ -2,6 +2,14 @@ import pytest
 import torch
 
 
+def pytest_sessionstart(session):
+    """Build the C++ kernels (or record why they do not build) before any test runs: the first
+    build prints a one-line notice, which must not land in a test that counts stderr lines."""
+    from pedsnn.model import fused
+
+    fused.extension()
+
+
 @pytest.fixture
 def one_thread():
     """Heavy torch tests use one thread: CI and developers run on 2 shared cores."""

@@ -71,7 +71,9 @@ def test_device_cuda_without_cuda_is_one_line(tmp_path, capsys, argv):
     import dataclasses
 
     cfg = config.from_dict({})
-    runs.save_checkpoint({"model": ConvSNN.from_config(cfg).state_dict(), "config": dataclasses.asdict(cfg),
+    # backend torch: building the weights must not compile the kernels (their one-line notice would
+    # be captured here in a fresh checkout)
+    runs.save_checkpoint({"model": ConvSNN(backend="torch").state_dict(), "config": dataclasses.asdict(cfg),
                           "epoch": 1, "data_hash": "x"}, tmp_path / "best.pt")
     argv = [a.format(tmp=tmp_path) for a in argv] + ["--device", "cuda"]
     assert cli(argv) == 1
