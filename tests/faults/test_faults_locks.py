@@ -30,15 +30,20 @@ def holder_process(code, ready):
     raise AssertionError("holder did not start")
 
 
-def test_second_process_is_refused_naming_the_holder_pid(tmp_path):
-    ready = tmp_path / "ready"
-    proc = holder_process(f"""
+def lock_holder(folder, ready):
+    """A subprocess holding `folder`'s lock for a minute (until it is killed)."""
+    return holder_process(f"""
         import time, pathlib
         from pedsnn.locks import folder_lock
-        with folder_lock({str(tmp_path / 'out')!r}):
+        with folder_lock({str(folder)!r}):
             pathlib.Path({str(ready)!r}).touch()
             time.sleep(60)
     """, ready)
+
+
+def test_second_process_is_refused_naming_the_holder_pid(tmp_path):
+    ready = tmp_path / "ready"
+    proc = lock_holder(tmp_path / "out", ready)
     try:
         with pytest.raises(PedsnnError, match=f"in use by another pedsnn process \\(pid {proc.pid}\\)"):
             with folder_lock(tmp_path / "out"):
@@ -54,13 +59,7 @@ def test_concurrent_convert_and_train_are_refused_through_the_cli(tmp_path, caps
     from pedsnn.cli import main as cli
 
     ready = tmp_path / "ready"
-    proc = holder_process(f"""
-        import time, pathlib
-        from pedsnn.locks import folder_lock
-        with folder_lock({str(tmp_path / 'out')!r}):
-            pathlib.Path({str(ready)!r}).touch()
-            time.sleep(60)
-    """, ready)
+    proc = lock_holder(tmp_path / "out", ready)
     try:
         (tmp_path / "f").mkdir()
         assert cli(["convert", str(tmp_path / "f"), str(tmp_path / "out"), "--fps", "5", "--no-progress"]) == 1
