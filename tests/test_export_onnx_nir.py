@@ -111,6 +111,11 @@ def test_nir_graph_imported_by_spikingjelly_gives_pedsnn_spikes_and_logits(tmp_p
     export.export_nir(model, tmp_path / "m.nir", T)  # float64 weights: the comparison is exact
     net = import_from_nir(str(tmp_path / "m.nir"), dtype=torch.float64)
     rec = spikes_by_hooks(net, ("lif1", "lif2", "lif3", "lif_fc"), pick=lambda out: out[0])
+    check_stateful_against_pedsnn(net, rec, model, T)
+
+
+def check_stateful_against_pedsnn(net, rec, model, T):
+    """An imported NIR graph stepped through a clip, carrying its state: `net(frame, state)`."""
     state = [None]
 
     def run_step(frame):
@@ -165,14 +170,7 @@ def test_nir_graph_imported_by_snntorch_gives_pedsnn_spikes_and_logits(tmp_path)
     net = nirtorch.nir_to_torch(graph, node_map, dtype=torch.float64)
     snntorch.utils.reset(net)
     rec = spikes_by_hooks(net, ("lif1", "lif2", "lif3", "lif_fc"))
-    state = [None]
-
-    def run_step(frame):
-        y, state[0] = net(frame, state[0])
-        return y
-
-    with torch.no_grad():
-        check_against_pedsnn(run_step, rec, model, clips(3, T))
+    check_stateful_against_pedsnn(net, rec, model, T)
 
 
 def test_nir_metadata_and_lif_parameters(tmp_path):
