@@ -7,7 +7,7 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 .venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
-.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" -e ".[test]"
+.venv/bin/python -m pip install -q "torch==${TORCH_VERSION:-2.13.0}" "deflate==0.9.0" -e ".[test]"
 .venv/bin/python -m pip install -q --no-deps "hdf5plugin==7.1.0"  # the optional --events-codec blosc and its test
 # camera files (faery, LGPL-3.0) and the Tonic cross-check (a test dependency only); the torch pin
 # in the same command keeps pip from pulling another torch

@@ -2,8 +2,12 @@
 
 The clip is vtest.avi upscaled to 1920x1080 (written once as mp4v into a temporary folder, as a
 JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one run:
-- "baseline": the synchronous pipeline (decode, resize, emulate, render, PNG, then h5py's gzip-4
-  events without shuffle in the same thread), timed per stage: its shares say where the time goes;
+- "baseline": the synchronous pipeline as it was before (decode, resize, the emulator's NumPy path,
+  render by binning the events, PNG, then h5py's gzip-4 events without shuffle in the same thread),
+  timed per stage;
+- "pedsnn_stage_seconds": today's stages timed the same way, one after the other (uint8 frames, the
+  C kernel, frames rendered from the emulator's counts, the background writer, whose thread's CPU
+  time is the `events_h5` stage): where the time goes now;
 - "pedsnn": `pedsnn.convert.run_jobs` as `pedsnn convert` runs it (frames decoded ahead, events
   compressed by the background writer), with 1 and 2 worker processes (2 workers: 2 clips);
 - "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events.
@@ -85,9 +89,12 @@ class SyncWriter:
         self._flush(frame_idx)
 
 
-def baseline_sequence(clip, out_dir, seed=0):
-    """The synchronous pipeline, timed per stage: {stage: seconds}, frames, events."""
+def baseline_sequence(clip, out_dir, seed=0, now=False):
+    """The synchronous pipeline, timed per stage: {stage: seconds}, frames, events. now=True: with
+    today's parts (see the module docstring)."""
+    from .events.convert import SOURCE_PNG, _source_frame, write_png
     from .events.emulate import EventEmulator, preprocess
+    from .events.io import EventFileWriter
     from .events.render import to_source_frames
     from .events.sources import open_source
 
@@ -95,7 +102,9 @@ def baseline_sequence(clip, out_dir, seed=0):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = dict.fromkeys(("decode", "resize", "emulate", "render", "png", "events_h5"), 0.0)
-    emu, writer = EventEmulator(W, H, seed=seed), SyncWriter(out_dir / "events.h5")
+    emu = EventEmulator(W, H, seed=seed, kernel="c" if now else "numpy")
+    writer = EventFileWriter(out_dir / "events.h5") if now else SyncWriter(out_dir / "events.h5")
+    cpu0, main0 = time.process_time(), time.thread_time()
     src = open_source(clip)
     it, t_prev, n, counts = iter(src), None, 0, []
     clock = time.perf_counter
@@ -108,7 +117,7 @@ def baseline_sequence(clip, out_dir, seed=0):
         if item is None:
             break
         i, frame = item
-        grey = preprocess(frame, W, H)
+        grey = preprocess(frame, W, H, np.uint8 if now else np.float32)
         t2 = clock()
         events = emu.generate_events(grey, i / src.fps)
         t3 = clock()
@@ -119,9 +128,14 @@ def baseline_sequence(clip, out_dir, seed=0):
             writer.add(events)
             counts.append(len(events))
             t4 = clock()
-            dvs = to_source_frames(events, np.array([t_prev, i / src.fps]), W, H)[0]
-            t5 = clock()
-            cv2.imwrite(str(out_dir / f"{i}.png"), dvs)
+            if now:
+                dvs = _source_frame(emu, events, t_prev, i / src.fps)
+                t5 = clock()
+                write_png(out_dir / f"{i}.png", dvs, SOURCE_PNG)
+            else:
+                dvs = to_source_frames(events, np.array([t_prev, i / src.fps]), W, H)[0]
+                t5 = clock()
+                cv2.imwrite(str(out_dir / f"{i}.png"), dvs)
             t6 = clock()
             stages["events_h5"] += t4 - t3
             stages["render"] += t5 - t4
@@ -130,7 +144,10 @@ def baseline_sequence(clip, out_dir, seed=0):
     t0 = clock()
     writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts)]))
     stages["events_h5"] += clock() - t0
-    return {"seconds": clock() - start, "stages": stages, "frames": n, "events": writer.n_events}
+    seconds = clock() - start
+    if now:  # the writer's work is its thread's: all CPU time minus the main thread's
+        stages["events_h5"] = (time.process_time() - cpu0) - (time.thread_time() - main0)
+    return {"seconds": seconds, "stages": stages, "frames": n, "events": writer.n_events}
 
 
 def _baseline_worker(args):
@@ -236,6 +253,10 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
                 run["baseline_stage_share"] = {k: round(v / total, 3) for k, v in st.items()}
                 run["baseline_stage_seconds"] = {k: round(v, 3) for k, v in st.items()}
                 run["events_per_frame"] = round(base[0]["events"] / (base[0]["frames"] - 1), 1)
+                now = baseline_sequence(use[0], Path(tmp) / "now", now=True)["stages"]
+                total = sum(now.values())
+                run["pedsnn_stage_share"] = {k: round(v / total, 3) for k, v in now.items()}
+                run["pedsnn_stage_seconds"] = {k: round(v, 3) for k, v in now.items()}
                 if not quick:
                     t_s, _ = _run_pedsnn(use, tmp, 1, emulator_threads=2)
                     run["pedsnn_emulator_threads2_fps"] = round(ped_frames / t_s, 2)

@@ -1,4 +1,4 @@
-"""Shared by several test files: the real data in ../shared/data, the C++ kernels and a CLI runner.
+"""Shared by several test files: the real data in ../shared/data, the compiled kernels and a CLI runner.
 
 Locally a test whose shared data or kernels are missing skips with the reason (`-rs` lists them);
 with PEDSNN_REQUIRE_ALL=1 (set by .ci/run) it fails instead, so CI cannot pass without them.
@@ -38,6 +38,16 @@ def need_kernels():
     if ext is None:
         missing(f"C++ kernels did not build:\n{fused._error}")
     return ext
+
+
+def need_emulator_kernel():
+    """The emulator's compiled C kernel, or skip/fail with its build error."""
+    from pedsnn.events import kernel
+
+    lib = kernel.load()
+    if lib is None:
+        missing(f"the emulator's C kernel did not build: {kernel._error}")
+    return lib
 
 
 def run_convert(capsys, *argv):

@@ -101,6 +101,8 @@ def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
     assert run["workers"] == 1 and run["frames"] == 6 and run["baseline_fps"] > 0 and run["pedsnn_fps"] > 0
     assert set(run["baseline_stage_share"]) == {"decode", "resize", "emulate", "render", "png", "events_h5"}
     assert abs(sum(run["baseline_stage_share"].values()) - 1) < 0.01 and run["pedsnn_jaad_minutes"] > 0
+    assert set(run["pedsnn_stage_share"]) == set(run["baseline_stage_share"])
+    assert run["pedsnn_stage_seconds"]["events_h5"] > 0  # the writer thread's CPU time
     assert any(o["codec"] == "gzip1+shuffle" and o["plain_h5py"] for o in out["h5_codecs"]["options"])
 
 

@@ -4,7 +4,7 @@
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED, need
+from helpers import SHARED, need, need_emulator_kernel
 
 from pedsnn.events import EventEmulator, interval_index, preprocess, to_source_frames
 
@@ -34,10 +34,14 @@ def emulate(frames, **kw):
     return [em.generate_events(f, i / FPS) for i, f in enumerate(frames)]
 
 
-@pytest.fixture(scope="module")
-def det_run(frames, ref):
+@pytest.fixture(scope="module", params=["c", "numpy"])
+def det_run(frames, ref, request):
+    """Both emulator kernels run every exactness test."""
+    if request.param == "c":
+        need_emulator_kernel()
     th = ref["det_thresholds"]
-    return emulate(frames, pos_thres=th["pos_thres"], neg_thres=th["neg_thres"], leak_rate_hz=0.0)
+    return emulate(frames, pos_thres=th["pos_thres"], neg_thres=th["neg_thres"], leak_rate_hz=0.0,
+                   kernel=request.param)
 
 
 def count_maps(t, x, y, p, frame_of_event, n_frames):

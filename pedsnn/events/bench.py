@@ -1,9 +1,11 @@
 """`pedsnn bench emulator`: the fast emulator against the torch reference (v2e's way), side by side.
 
-Real footage (`../shared/data/video/vtest.avi`, 10 fps) is decoded and pre-processed once, then
-each emulator runs the same frames on one thread (and the fast one again with threads=2: its noise
-drawn in a second thread, `fast_threads2_fps`) with the default (paper) parameters and the same
-seed; only `generate_events` is timed. The events of the two must be identical.
+Real footage (`../shared/data/video/vtest.avi`, 10 fps) is decoded and pre-processed once (to the
+uint8 grey frames `pedsnn convert` feeds it), then each emulator runs the same frames on one thread
+with the default (paper) parameters and the same seed; only `generate_events` is timed:
+`fast_fps` is EventEmulator with its C kernel (pedsnn.events.kernel), `fast_numpy_fps` the same
+class on its NumPy path, `reference_fps` the torch loop written the way v2e writes it, and
+`fast_threads2_fps` the C kernel with the noise drawn in a second thread. All events must be identical.
 The *_fps fields are wall-clock; *_fps_cpu divide by the process's CPU time instead, which is the
 fairer single-core figure when other jobs share the machine.
 """
@@ -50,21 +52,23 @@ def _run(emulator, frames, fps):
 def bench_size(bgr_frames, fps, width, height, seed=0):
     from .reference import ReferenceEmulator
 
-    frames = [preprocess(f, width, height) for f in bgr_frames]
-    fast_s, fast_cpu, fast_ev = _run(EventEmulator(width, height, seed=seed), frames, fps)
+    frames = [preprocess(f, width, height, np.uint8) for f in bgr_frames]
+    fast_s, fast_cpu, fast_ev = _run(EventEmulator(width, height, seed=seed, kernel="c"), frames, fps)
+    np_s, np_cpu, np_ev = _run(EventEmulator(width, height, seed=seed, kernel="numpy"), frames, fps)
     ref_s, ref_cpu, ref_ev = _run(ReferenceEmulator(width, height, seed=seed), frames, fps)
-    two_s, two_cpu, two_ev = _run(EventEmulator(width, height, seed=seed, threads=2), frames, fps)
-    for i, (a, b) in enumerate(zip(fast_ev, ref_ev)):
-        if not np.array_equal(a, b):
-            raise AssertionError(f"emulator bench {width}x{height}: frame {i}: fast and reference events differ "
-                                 f"({len(a)} vs {len(b)} events)")
-        if not np.array_equal(a, two_ev[i]):
-            raise AssertionError(f"emulator bench {width}x{height}: frame {i}: threads=2 changes the events")
+    two_s, two_cpu, two_ev = _run(EventEmulator(width, height, seed=seed, threads=2, kernel="c"), frames, fps)
+    for name, other in (("reference", ref_ev), ("numpy path", np_ev), ("threads=2", two_ev)):
+        for i, (a, b) in enumerate(zip(fast_ev, other)):
+            if not np.array_equal(a, b):
+                raise AssertionError(f"emulator bench {width}x{height}: frame {i}: the C kernel's and the {name}'s "
+                                     f"events differ ({len(a)} vs {len(b)} events)")
     n_events = sum(len(e) for e in fast_ev)
     return {"width": width, "height": height, "frames": len(frames), "video_fps": fps, "threads": 1,
             "reference_fps": round(len(frames) / ref_s, 2), "fast_fps": round(len(frames) / fast_s, 2),
             "ratio": round(ref_s / fast_s, 2), "events_per_frame": round(n_events / (len(frames) - 1), 1),
+            "fast_numpy_fps": round(len(frames) / np_s, 2), "c_over_numpy": round(np_s / fast_s, 2),
             "reference_fps_cpu": round(len(frames) / ref_cpu, 2), "fast_fps_cpu": round(len(frames) / fast_cpu, 2),
+            "fast_numpy_fps_cpu": round(len(frames) / np_cpu, 2),
             "fast_threads2_fps": round(len(frames) / two_s, 2), "identical_events": True,
             "loadavg": _loadavg()}
 

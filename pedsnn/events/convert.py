@@ -168,7 +168,7 @@ def _emulate(frames, params, what, threads):
         if i_prev is not None and i <= i_prev:
             raise PedsnnError(f"{what}: frame index {i} after {i_prev}: timestamps must increase")
         t = i / params.fps
-        events = emu.generate_events(preprocess(frame, W, H), t)
+        events = emu.generate_events(preprocess(frame, W, H, np.uint8), t)
         dvs = None if t_prev is None else _source_frame(emu, events, t_prev, t)
         yield Step(i, frame, None if t_prev is None else events, dvs, (W, H))
         t_prev, i_prev = t, i
@@ -252,7 +252,7 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
                                 raise PedsnnError(f"{what}: no label for frame {i} (labels cover frames 0..{len(labels) - 1})")
                             name = f"{i}-{y}.png"
                             n_crossing += y
-                        write_png(tmp / name, step.dvs)
+                        write_png(tmp / name, step.dvs, SOURCE_PNG)
                         if params.keep_rgb:  # DVS frame N covers (t_{N-1}, t_N]: its RGB frame is source frame N
                             write_png(tmp / "rgb" / name, cv2.resize(step.frame, (RGB_SIZE, RGB_SIZE),
                                                                      interpolation=cv2.INTER_AREA))
@@ -304,10 +304,15 @@ def convert_sequence(frames, out_dir, params: ConvertParams, labels=None, *, ext
     return manifest
 
 
-def write_png(path, image):
+# SOURCE frames hold three values in runs: no PNG filter and run-length deflate encode them in half
+# the time of cv2's default, and smaller (measured on vtest.avi at 960x540: 1.1 vs 2.1 ms, 5.7 vs 7.0 KB)
+SOURCE_PNG = (cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
+
+
+def write_png(path, image, params=()):
     """Encode in memory and write with a size check: cv2.imwrite reports success on a full disk
     and leaves a 0-byte file."""
-    ok, buf = cv2.imencode(".png", image)
+    ok, buf = cv2.imencode(".png", image, list(params))
     if not ok:
         raise PedsnnError(f"{path}: cannot encode the frame as PNG")
     write_bytes(path, buf.tobytes())

@@ -45,9 +45,10 @@ import cv2
 import numpy as np
 
 from ..errors import PedsnnError
+from . import kernel as _kernel
 
 # bump when the events for the same input and parameters change (recorded in conversion manifests)
-__version__ = "1"
+__version__ = "2"  # 2: the leak noise's uniforms from 64-bit words (draw_normal_f32)
 
 EVENT_DTYPE = np.dtype([("t", "<f8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")])
 
@@ -78,8 +79,9 @@ def paper_log(x):
     return np.log(np.asarray(x, dtype=np.float64) + 1e-3)
 
 
-def preprocess(bgr, width, height):
-    """BGR uint8 frame -> float32 grey 0..255 at (width, height), as v2e: INTER_AREA resize, then BGR2GRAY."""
+def preprocess(bgr, width, height, dtype=np.float32):
+    """BGR uint8 frame -> grey 0..255 at (width, height), as v2e: INTER_AREA resize, then BGR2GRAY.
+    float32 as v2e; dtype=np.uint8 gives the same values as they are (the emulator's fastest input)."""
     bgr = np.asarray(bgr)
     if bgr.dtype != np.uint8 or not (bgr.ndim == 2 or (bgr.ndim == 3 and bgr.shape[2] in (3, 4))):
         raise PedsnnError(f"preprocess: expected a BGR uint8 image (H, W, 3), got {bgr.dtype} {bgr.shape}")
@@ -88,7 +90,7 @@ def preprocess(bgr, width, height):
     small = cv2.resize(bgr, (int(width), int(height)), interpolation=cv2.INTER_AREA)
     if small.ndim == 3:
         small = cv2.cvtColor(small, cv2.COLOR_BGRA2GRAY if small.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return small.astype(np.float32)
+    return small if dtype == np.uint8 else small.astype(dtype)
 
 
 def torch_linspace_f32(start, end, steps):
@@ -132,15 +134,19 @@ def draw_pixel_parameters(rng, shape, pos_thres, neg_thres, sigma_thres, leak_on
 
 
 def draw_normal_f32(rng, shape, out=None, work=None):
-    """Standard normal float32 draws by the Box-Muller transform (exact N(0,1); 3x faster here than
-    numpy's float32 ziggurat, which matters because the leak needs one draw per pixel per frame).
+    """Standard normal float32 draws by the Box-Muller transform (exact N(0,1); the leak needs one
+    draw per pixel per frame, and this is 3x faster here than NumPy's float32 ziggurat).
+    The uniforms are 24-bit, two from each 64-bit word of the generator (`random_raw`: a third
+    cheaper than `rng.random(dtype=float32)`, which takes them one 32-bit half at a time).
     work: an optional float32 scratch array of at least 3 * ceil(n / 2) elements, reused between
     calls (fresh multi-MB temporaries cost page faults); the numbers do not depend on it."""
     n = int(np.prod(shape))
     m = (n + 1) // 2
     if work is None:
         work = np.empty(3 * m, np.float32)
-    u = rng.random(dtype=np.float32, out=work[: 2 * m])
+    bits = rng.bit_generator.random_raw(m).view(np.uint32)  # 2m words
+    np.right_shift(bits, 8, out=bits)
+    u = np.multiply(bits, _F32(2.0 ** -24), out=work[: 2 * m], dtype=np.float32, casting="unsafe")  # exact
     u1, u2, c = u[:m], u[m:], work[2 * m: 2 * m + n - m]
     np.subtract(_F32(1), u1, out=u1)  # (0, 1]: log never sees 0
     r = np.sqrt(np.multiply(np.log(u1, out=u1), _F32(-2), out=u1), out=u1)
@@ -193,6 +199,7 @@ def _check_number(name, value, minimum=0.0):
 
 
 MODELS = ("v2e", "paper")
+KERNELS = ("auto", "c", "numpy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,14 +243,16 @@ class EventEmulator:
     threads: 2 draws the next frame's leak and shot noise in a background thread while this frame
     is processed (for one long clip on a free core); the same draws in the same order, so the events
     are identical to threads=1.
-    Attributes after construction: pos_thres / neg_thres (float32 per-pixel arrays), params (dict).
+    kernel: "auto" (the C kernel, pedsnn.events.kernel, when it builds; else NumPy), "c" (an error
+    if it does not build) or "numpy"; the events are bit-identical either way, only the speed differs.
+    Attributes after construction: kernel ("c" or "numpy"), pos_thres / neg_thres (float32 per-pixel arrays), params (dict).
     """
 
     def __init__(self, width, height, pos_thres=PAPER.pos_thres, neg_thres=PAPER.neg_thres,
                  sigma_thres=PAPER.sigma_thres, cutoff_hz=PAPER.cutoff_hz, leak_rate_hz=PAPER.leak_rate_hz,
                  shot_noise_rate_hz=PAPER.shot_noise_rate_hz, refractory_period_s=PAPER.refractory_period_s,
                  seed=None, *, leak_jitter_fraction=0.1, noise_rate_cov_decades=0.1, model=PAPER.model,
-                 timestamps="float32", threads=1):
+                 timestamps="float32", threads=1, kernel="auto"):
         if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))) \
                 or width < 1 or height < 1 or width > 65535 or height > 65535:
             raise PedsnnError(f"EventEmulator: width and height must be integers in 1..65535, got {width}x{height}")
@@ -273,6 +282,8 @@ class EventEmulator:
         if threads not in (1, 2):
             raise PedsnnError(f"EventEmulator: threads must be 1 or 2, got {threads!r}")
         self.threads = threads
+        if kernel not in KERNELS:
+            raise PedsnnError(f"EventEmulator: kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
 
         self._rng = np.random.default_rng(seed)
         self.pos_thres, self.neg_thres, self.noise_rate = draw_pixel_parameters(
@@ -291,6 +302,7 @@ class EventEmulator:
         self._neg_cmp = -self.neg_thres.astype(self._dtype)
         if self.noise_rate is not None:
             self._leak_scale = _F32(self.leak_rate_hz) * self.noise_rate  # v2e: (rate * r_pix) * (1 - 0.1 n)
+        self._leak_scale_flat = self._leak_scale.reshape(-1) if self.noise_rate is not None else np.zeros(1, np.float32)
         if self.shot_noise_rate_hz > 0:
             self._pos_pre_prob = (_F32(self.pos_nominal) / self._pos_flat).astype(np.float64)
             self._neg_pre_prob = (_F32(self.neg_nominal) / self._neg_flat).astype(np.float64)
@@ -308,6 +320,16 @@ class EventEmulator:
         self.t_previous = None
         self.frame_counter = 0
         self._timestamp_mem = None
+        # the C kernel keeps lp and base in float64, which is every case but v2e's cutoff 0
+        self._lib = _kernel.load() if kernel != "numpy" and self._dtype == np.float64 else None
+        if kernel == "c" and self._lib is None:
+            why = _kernel.build_error() or "it needs float64 state (not the v2e model with cutoff_hz 0)"
+            raise PedsnnError(f"EventEmulator: kernel 'c' is not available: {why}")
+        self.kernel = "c" if self._lib is not None else "numpy"
+        if self._lib is not None:
+            n = self.width * self.height
+            self._c_lists = [np.empty(n, np.int32) for _ in range(4)]  # ON pixels, counts, OFF pixels, counts
+            self._c_stats = np.empty(4, np.int64)
 
     @property
     def params(self):
@@ -360,6 +382,10 @@ class EventEmulator:
         LUT), else None after checking that its values are finite and in 0..255."""
         if frame.dtype == np.uint8:
             return np.ascontiguousarray(frame)
+        if self._lib is not None and frame.dtype == np.float32 and frame.flags.c_contiguous:
+            u = np.empty(frame.shape, np.uint8)
+            if self._lib.to_u8(frame.size, frame.reshape(-1), u.reshape(-1)):
+                return u
         with np.errstate(invalid="ignore"):
             u = frame.astype(np.uint8)
         if np.array_equal(u, frame):  # a value outside 0..255 (or NaN) never survives the cast
@@ -393,6 +419,53 @@ class EventEmulator:
             return empty_events()
 
         dt = t - self.t_previous
+        if self._noise_next is not None:
+            z, shot_rand = self._noise_next.result()
+        else:
+            z, shot_rand = self._draw_noise(self._leak[self.frame_counter % 2])
+        self._submit_noise()
+        use_c = self._lib is not None and u8 is not None
+        refractory = self.refractory_period_s > 0
+        if use_c:  # the same step in one C pass; it updates base itself unless a refractory filter may
+            idx_on, c_on, idx_off, c_off, n_events = self._step_c(u8, z, dt, update_base=not refractory)
+        else:
+            idx_on, c_on, idx_off, c_off = self._step_numpy(u8, v64, z, dt)
+        n_steps = int(max(c_on.max(initial=0), c_off.max(initial=0)))
+        ts = self._substep_times(self.t_previous, t, dt, max(n_steps, 1))
+
+        if refractory and self.refractory_period_s > dt / max(n_steps, 1) and n_steps > 0:
+            events, c_on, c_off = self._events_with_refractory(idx_on, c_on, idx_off, c_off, ts)
+        elif use_c:
+            events = np.empty(n_events, EVENT_DTYPE)
+            self._lib.build_events(idx_on, c_on, len(idx_on), idx_off, c_off, len(idx_off), ts, n_steps,
+                                   self.width, events, np.empty(n_steps + 1, np.int64))
+        else:
+            events = self._events(idx_on, c_on, idx_off, c_off, ts)
+
+        base_flat = self.base.reshape(-1)
+        if not use_c or refractory:
+            base_flat[idx_on] += c_on.astype(np.float32) * self._pos_flat[idx_on]
+            base_flat[idx_off] -= c_off.astype(np.float32) * self._neg_flat[idx_off]
+
+        noise_on = noise_off = None
+        if self.shot_noise_rate_hz > 0:
+            noise_on, noise_off = self._shot_noise(u8, v64, dt, shot_rand)
+            noise = self._make_events(np.concatenate([noise_on, noise_off]),
+                                      np.zeros(len(noise_on) + len(noise_off), np.int64),
+                                      np.repeat(np.array([1, -1], np.int8), [len(noise_on), len(noise_off)]),
+                                      ts[-1:])
+            events = np.concatenate([events, noise])
+            lp_flat = self.lp.reshape(-1)
+            base_flat[noise_on] = lp_flat[noise_on]  # a noise event resets the pixel's memory
+            base_flat[noise_off] = lp_flat[noise_off]
+
+        self._counts = (idx_on, c_on, idx_off, c_off, noise_on, noise_off, ts)
+        self.t_previous = t
+        return events
+
+    def _step_numpy(self, u8, v64, z, dt):
+        """Low-pass, leak and threshold counts with NumPy: (idx_on, c_on, idx_off, c_off); base is
+        updated by the caller once the counts are final."""
         lp, base = self.lp, self.base
         if self.cutoff_hz > 0:
             if u8 is not None:
@@ -405,51 +478,36 @@ class EventEmulator:
                 np.add(lp, b, out=lp)
         else:
             lp[...] = cv2.LUT(u8, self._log_lut) if u8 is not None else self._log(v64)
-
-        if self._noise_next is not None:
-            z, shot_rand = self._noise_next.result()
-        else:
-            z, shot_rand = self._draw_noise(self._leak[self.frame_counter % 2])
-        self._submit_noise()
         if z is not None:
             # v2e: delta_leak = Δt * (rate * r_pix * (1 - jitter * n)) * θ_on, all float32
+            np.multiply(z, _F32(self.leak_jitter_fraction), out=z)
+            np.subtract(_F32(1), z, out=z)
+            np.multiply(self._leak_scale, z, out=z)
             np.multiply(z, _F32(dt), out=z)
             np.multiply(z, self.pos_thres, out=z)
             np.subtract(base, z, out=base)
-
         diff = np.subtract(lp, base, out=self._diff)
         idx_on = np.flatnonzero(diff >= self._pos_cmp)  # exactly the pixels with n_on >= 1
         idx_off = np.flatnonzero(diff <= self._neg_cmp)  # ... and with n_off >= 1
         diff_flat = diff.reshape(-1)
         c_on = _floor_div_exact(diff_flat[idx_on], self._pos_div[idx_on])
         c_off = _floor_div_exact(-diff_flat[idx_off], self._neg_div[idx_off])
-        n_steps = int(max(c_on.max(initial=0), c_off.max(initial=0)))
-        ts = self._substep_times(self.t_previous, t, dt, max(n_steps, 1))
+        return idx_on, c_on, idx_off, c_off
 
-        if self.refractory_period_s > dt / max(n_steps, 1) and n_steps > 0:
-            events, c_on, c_off = self._events_with_refractory(idx_on, c_on, idx_off, c_off, ts)
-        else:
-            events = self._events(idx_on, c_on, idx_off, c_off, ts)
-
-        base_flat = base.reshape(-1)
-        base_flat[idx_on] += c_on.astype(np.float32) * self._pos_flat[idx_on]
-        base_flat[idx_off] -= c_off.astype(np.float32) * self._neg_flat[idx_off]
-
-        noise_on = noise_off = None
-        if self.shot_noise_rate_hz > 0:
-            noise_on, noise_off = self._shot_noise(u8, v64, dt, shot_rand)
-            noise = self._make_events(np.concatenate([noise_on, noise_off]),
-                                      np.zeros(len(noise_on) + len(noise_off), np.int64),
-                                      np.repeat(np.array([1, -1], np.int8), [len(noise_on), len(noise_off)]),
-                                      ts[-1:])
-            events = np.concatenate([events, noise])
-            lp_flat = lp.reshape(-1)
-            base_flat[noise_on] = lp_flat[noise_on]  # a noise event resets the pixel's memory
-            base_flat[noise_off] = lp_flat[noise_off]
-
-        self._counts = (idx_on, c_on, idx_off, c_off, noise_on, noise_off, ts)
-        self.t_previous = t
-        return events
+    def _step_c(self, u8, z, dt, update_base):
+        """`_step_numpy` in one C pass (int32 index and count views of reused buffers), + the event count."""
+        if self.cutoff_hz > 0:
+            a, b = self._lowpass_coefficients(self._levels, self._log_lut, dt)
+        else:  # 0 * lp + L is L
+            a, b = np.zeros(256), self._log_lut
+        st, (io, co, jo, cf) = self._c_stats, self._c_lists
+        self._lib.frame_step(u8.size, u8.reshape(-1), np.ascontiguousarray(a, np.float64),
+                             np.ascontiguousarray(b, np.float64), self.lp.reshape(-1), self.base.reshape(-1),
+                             None if z is None else z.ctypes.data, self._leak_scale_flat, self.leak_jitter_fraction,
+                             dt, self._pos_flat, self._neg_flat,
+                             int(update_base), io, co, jo, cf, st)
+        n_on, n_off = int(st[0]), int(st[1])
+        return io[:n_on], co[:n_on], jo[:n_off], cf[:n_off], int(st[3])
 
     def net_counts(self):
         """The last `generate_events` call's events per pixel, ON minus OFF (int32 [height, width]),
@@ -467,14 +525,11 @@ class EventEmulator:
         return net.reshape(self.height, self.width), (float(ts.min()), float(ts.max()))
 
     def _draw_noise(self, leak):
-        """This frame's random draws, in v2e's order: the leak's rate factor (rate r_pix (1 - jitter
-        n), into `leak`) and the shot-noise uniforms; None for those that are off."""
+        """This frame's random draws, in v2e's order: the leak jitter's N(0,1) (into `leak`) and the
+        shot-noise uniforms; None for those that are off."""
         z = rand = None
         if self.noise_rate is not None:
             z = draw_normal_f32(self._rng, leak.shape, out=leak, work=self._normal_work)
-            np.multiply(z, _F32(self.leak_jitter_fraction), out=z)
-            np.subtract(_F32(1), z, out=z)
-            np.multiply(self._leak_scale, z, out=z)
         if self.shot_noise_rate_hz > 0:
             rand = draw_uniform_f32(self._rng, (self.height, self.width)).reshape(-1)
         return z, rand

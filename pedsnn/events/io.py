@@ -19,6 +19,7 @@ frame_idx. `read_npz` also accepts float32 t and p in {0, 1} (as in v2e_referenc
 import io
 import json
 import os
+import sys
 from pathlib import Path
 
 import h5py
@@ -215,22 +216,39 @@ def read_npz(path, with_frame_idx=False):
 
 # --- streaming writer ---------------------------------------------------------------------------
 
-# "gzip": deflate level 1 after HDF5's shuffle filter, both built into every HDF5, so plain h5py
-# reads the file; measured on converted vtest.avi events (`pedsnn bench convert`, "h5_codecs"):
-# 2x less CPU than h5py's default gzip level 4 without shuffle, and a smaller file.
-# "blosc": Blosc LZ4 with byte shuffle, ~3x less CPU again but a 2x larger file, and readers need
-# `import hdf5plugin` before h5py can decode it.
+# "gzip": HDF5's shuffle filter, then deflate (libdeflate, level 4: half zlib's CPU time and a
+# smaller file than zlib's level 1; its output is plain deflate, so HDF5's own gzip filter reads
+# it and plain h5py opens the file). Measured on converted vtest.avi events (`pedsnn bench
+# convert`, "h5_codecs"). "blosc": Blosc LZ4 with byte shuffle, cheaper again but a larger file,
+# and readers need `import hdf5plugin` before h5py can decode it.
 EVENT_CODECS = ("gzip", "blosc")
-GZIP_LEVEL = 1
+GZIP_LEVEL = 4
 CHUNK_ROWS = 16384
 
 
-def _shuffled_deflate(block, level=GZIP_LEVEL):
-    """One chunk as HDF5's shuffle + deflate filters store it (zlib releases the GIL while it works)."""
-    import zlib
+def shuffled_chunk(events, m):
+    """(rows, times): one chunk of `events` (<= m of them) laid out as HDF5's shuffle filter
+    leaves the `events` and `events_t` datasets' chunks of m rows (the edge chunk zero-padded);
+    in one C pass when the emulator's kernel is built (the same bytes)."""
+    from . import kernel
 
-    b = np.ascontiguousarray(block).view(np.uint8).reshape(-1, block.dtype.itemsize)
-    return zlib.compress(np.ascontiguousarray(b.T), level)
+    lib = kernel.load()
+    if lib is not None and events.dtype == EVENT_DTYPE and sys.byteorder == "little":
+        rows, times = np.empty(16 * m, np.uint8), np.empty(8 * m, np.uint8)
+        lib.shuffled_chunk(np.ascontiguousarray(events), len(events), m, rows, times)
+        return rows, times
+    r, t = _rows(events, "events")
+    rows, times = np.zeros((m, 4), np.uint32), np.zeros(m, np.float64)
+    rows[: len(r)], times[: len(t)] = r, t
+    return tuple(np.ascontiguousarray(a.reshape(-1).view(np.uint8).reshape(-1, a.itemsize).T).reshape(-1)
+                 for a in (rows, times))
+
+
+def _deflate(data):
+    """One chunk as HDF5's deflate filter stores it (a zlib stream; libdeflate releases the GIL)."""
+    import deflate
+
+    return deflate.zlib_compress(data, GZIP_LEVEL)
 
 
 class EventFileWriter:
@@ -255,7 +273,7 @@ class EventFileWriter:
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-writer")
         self._queue = queue.Queue(maxsize=queue_blocks)
         self._error = None
-        self._pending = []  # (rows, t) not yet a whole chunk (gzip path)
+        self._pending = []  # events not yet a whole chunk
         self._n_pending = 0
         self._file = self._open()
         self._thread = threading.Thread(target=self._work, name="pedsnn-event-writer", daemon=True)
@@ -323,33 +341,33 @@ class EventFileWriter:
                 return
             if self._error is None:
                 try:
-                    rows, t = _rows(events, self.path)
-                    self._pending.append((rows, t))
-                    self._n_pending += len(rows)
+                    _check_events(events, self.path)
+                    if events.dtype != EVENT_DTYPE:  # another caller's field types: one layout to concatenate
+                        events = _as_events(*(events[k] for k in "txyp"), self.path)
+                    self._pending.append(events)
+                    self._n_pending += len(events)
                     self._write_rows()
                 except Exception as e:  # kept for the caller; the queue still drains so add() never blocks
                     self._error = e
 
     def _write_rows(self, final=False):
-        """Write the pending rows: whole chunks (all of them when `final`)."""
+        """Write the pending events: whole chunks (all of them when `final`)."""
         c = self.chunk_rows
         n = self._n_pending if final else self._n_pending // c * c
         if n == 0:
             return
-        rows = np.concatenate([r for r, _ in self._pending])
-        t = np.concatenate([t for _, t in self._pending])
-        self._pending = [(rows[n:], t[n:])] if n < len(rows) else []
-        self._n_pending = len(rows) - n
-        ds = self._file["events"]
-        start = ds.shape[0]  # a multiple of the chunk size until the final write
-        datasets = [(ds, rows[:n])] + ([(self._file["events_t"], t[:n])] if self.exact_t else [])
-        for d, data in datasets:
+        events = np.concatenate(self._pending)
+        self._pending = [events[n:]] if n < len(events) else []
+        self._n_pending = len(events) - n
+        events = events[:n]
+        datasets = [self._file["events"]] + ([self._file["events_t"]] if self.exact_t else [])
+        start = datasets[0].shape[0]  # a multiple of the chunk size until the final write
+        for d in datasets:
             d.resize(start + n, axis=0)
-            if self.codec != "gzip":
+        if self.codec != "gzip":
+            for d, data in zip(datasets, _rows(events, self.path)):
                 d[start:] = data
-                continue
-            for lo in range(0, n, c):  # compressed here, stored as is: HDF5's own filters are not run
-                block = data[lo:lo + c]
-                if len(block) < c:  # the edge chunk is stored whole
-                    block = np.concatenate([block, np.zeros((c - len(block),) + block.shape[1:], block.dtype)])
-                d.id.write_direct_chunk((start + lo,) + (0,) * (data.ndim - 1), _shuffled_deflate(block))
+            return
+        for lo in range(0, n, c):  # laid out and compressed here, stored as is: HDF5's filters are not run
+            for d, chunk in zip(datasets, shuffled_chunk(events[lo:lo + c], c)):
+                d.id.write_direct_chunk((start + lo,) + (0,) * (d.ndim - 1), _deflate(chunk))

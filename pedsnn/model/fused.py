@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from . import kernel_cache
+from .. import kernel_cache
 
 SOURCES = [Path(__file__).with_name("csrc") / name for name in ("train.cpp", "infer.cpp")]
 ISA_FLAGS = {"AVX512": ["-mavx512f", "-mavx512bw", "-mavx512vl", "-mavx512dq", "-mavx2", "-mfma"],
@@ -53,7 +53,7 @@ def extension():
         for omp in (["-fopenmp"], []):
             try:
                 flags, lib = ["-O3", "-ffp-contract=off", *omp, *isa], name if omp else f"{name}_serial"
-                with kernel_cache.build_lock(kernel_cache.build_dir(SOURCES, flags), lib) as folder:
+                with kernel_cache.build_lock(kernel_cache.build_dir(SOURCES, flags, torch.__version__), lib) as folder:
                     load(name=lib, sources=[str(p) for p in SOURCES], extra_cflags=flags, extra_ldflags=omp,
                          is_python_module=False, verbose=False, build_directory=str(folder))
                 break

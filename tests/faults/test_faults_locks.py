@@ -14,7 +14,7 @@ import pytest
 from pedsnn.convert import remove_stale_temps
 from pedsnn.errors import PedsnnError
 from pedsnn.locks import LOCK_NAME, folder_lock
-from pedsnn.model import kernel_cache
+from pedsnn import kernel_cache
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -90,7 +90,7 @@ def test_killed_holder_of_the_kernel_build_lock_does_not_block_the_next_build(tm
     ready = tmp_path / "ready"
     proc = holder_process(f"""
         import time, pathlib
-        from pedsnn.model.kernel_cache import build_lock
+        from pedsnn.kernel_cache import build_lock
         with build_lock({str(folder)!r}, "k") as f:
             (f / "lock").touch()  # what torch's FileBaton holds while it compiles
             pathlib.Path({str(ready)!r}).touch()

@@ -1,8 +1,9 @@
-"""Where and how the C++ kernels are built: a cache folder per kernel source, under a lock.
+"""Where and how the compiled kernels (the Conv-SNN's C++, the emulator's C) are built: a cache
+folder per kernel source, under a lock.
 
-`build_dir(sources, flags)`: `$PEDSNN_KERNEL_CACHE` (default ~/.cache/pedsnn/kernels) /
-`<sha>`, the hash of the sources, their paths, the compiler flags and the torch version, so a
-changed source never loads an old one. Per checkout: torch's build.ninja names the source paths,
+`build_dir(sources, flags, tag)`: `$PEDSNN_KERNEL_CACHE` (default ~/.cache/pedsnn/kernels) /
+`<sha>`, the hash of the sources, their paths, the compiler flags and `tag` (the torch version for
+torch extensions, the compiler for plain C), so a changed source never loads an old one. Per checkout: torch's build.ninja names the source paths,
 so two checkouts sharing one folder would rebuild in turn (ninja sees other paths each time).
 
 `build_lock(folder)`: our fcntl lock (pedsnn.locks) around torch's build. torch's own lock is a
@@ -18,9 +19,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-import torch
-
-from ..locks import folder_lock
+from .locks import folder_lock
 
 TORCH_LOCK = "lock"  # torch.utils.cpp_extension's FileBaton in the build folder
 
@@ -29,12 +28,12 @@ def cache_root() -> Path:
     return Path(os.environ.get("PEDSNN_KERNEL_CACHE") or Path.home() / ".cache" / "pedsnn" / "kernels")
 
 
-def build_dir(sources, flags) -> Path:
+def build_dir(sources, flags, tag="") -> Path:
     h = hashlib.sha256()
     for p in sources:
         h.update(Path(p).read_bytes())
         h.update(str(Path(p).resolve()).encode())
-    h.update(repr((list(flags), torch.__version__)).encode())
+    h.update(repr((list(flags), tag)).encode())
     return cache_root() / h.hexdigest()[:16]
 
 
@@ -43,11 +42,12 @@ def timeout() -> float:
 
 
 @contextmanager
-def build_lock(folder, name):
-    """Hold the build lock of `folder`; print one line when `name` still has to be compiled."""
+def build_lock(folder, name, notice=True):
+    """Hold the build lock of `folder`; print one line when `name` still has to be compiled (and
+    `notice`: the emulator's C kernel compiles in a second and says nothing)."""
     folder = Path(folder)
     with folder_lock(folder, "kernel cache ($PEDSNN_KERNEL_CACHE)", timeout=timeout()):
         (folder / TORCH_LOCK).unlink(missing_ok=True)  # left by a killed build: see the module docstring
-        if not (folder / f"{name}.so").exists():
+        if notice and not (folder / f"{name}.so").exists():
             print(f"pedsnn: compiling the C++ kernels into {folder} (first use, ~20 s)", file=sys.stderr, flush=True)
         yield folder

@@ -1,0 +1,147 @@
+/* The emulator's per-pixel frame step and event building in one pass each (pedsnn/events/kernel.py).
+
+   The arithmetic is EventEmulator's NumPy path, operation for operation and in the same precision
+   (float32 leak products, float64 low-pass, diff and division), compiled without FMA contraction
+   (-ffp-contract=off), so both paths give the same bits; tests compare them event for event. */
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+/* frame (float32, 0..255 whole numbers expected) -> uint8; 0 if a value is not a whole number in
+   0..255 (or NaN): the caller then takes the checking path. */
+int to_u8(int64_t n, const float *f, uint8_t *out) {
+    int ok = 1;
+    for (int64_t i = 0; i < n; i++) {  /* branch-free, so it vectorises */
+        float v = f[i];
+        float c = v > 0.0f ? v : 0.0f;  /* NaN -> 0 */
+        c = c < 255.0f ? c : 255.0f;
+        uint8_t u = (uint8_t)(int32_t)c;
+        out[i] = u;
+        ok &= (float)u == v;
+    }
+    return ok;
+}
+
+/* floor(a / b) for a >= b > 0, as Python's float // (see emulate._floor_div_exact) */
+static inline int32_t floor_div_exact(double a, double b) {
+    double q = floor(a / b);
+    if (q * b > a) q -= 1.0;
+    return (int32_t)q;
+}
+
+/* One frame: lp = a[I] lp + b[I]; base -= Δt (rate_pix (1 - jitter z)) θ_on (z: the frame's N(0,1)
+   draws, NULL when the leak is off); diff = lp - base;
+   the pixels with n_on >= 1 and n_off >= 1, ascending, with their counts. update_base: add the
+   counts' thresholds to base here (0 when a refractory filter may drop some: the caller does it).
+   stats = {pixels on, pixels off, largest count, events}. */
+void frame_step(int64_t n, const uint8_t *frame, const double *a_lut, const double *b_lut, double *lp,
+                double *base, const float *z, const float *rate, float jitter, float dt, const float *pos, const float *neg, int update_base,
+                int32_t *idx_on, int32_t *cnt_on, int32_t *idx_off, int32_t *cnt_off, int64_t *stats) {
+    int64_t n_on = 0, n_off = 0, total = 0;
+    int32_t most = 0;
+    for (int64_t i = 0; i < n; i++) {
+        uint8_t v = frame[i];
+        double l = a_lut[v] * lp[i];
+        l = l + b_lut[v];
+        lp[i] = l;
+        double b = base[i];
+        if (z) {
+            float leak = z[i] * jitter;
+            leak = 1.0f - leak;
+            leak = rate[i] * leak;
+            leak = leak * dt;
+            leak = leak * pos[i];
+            b = b - (double)leak;
+        }
+        double diff = l - b;
+        double th_on = (double)pos[i], th_off = (double)neg[i];
+        if (diff >= th_on) {
+            int32_t c = floor_div_exact(diff, th_on);
+            idx_on[n_on] = (int32_t)i;
+            cnt_on[n_on++] = c;
+            total += c;
+            if (c > most) most = c;
+            if (update_base) b = b + (double)((float)c * pos[i]);
+        } else if (diff <= -th_off) {
+            int32_t c = floor_div_exact(-diff, th_off);
+            idx_off[n_off] = (int32_t)i;
+            cnt_off[n_off++] = c;
+            total += c;
+            if (c > most) most = c;
+            if (update_base) b = b - (double)((float)c * neg[i]);
+        }
+        base[i] = b;
+    }
+    stats[0] = n_on;
+    stats[1] = n_off;
+    stats[2] = most;
+    stats[3] = total;
+}
+
+/* base += count θ for ON pixels (sign 1) or -= for OFF (sign -1), after a refractory filter */
+void add_counts(double *base, const int32_t *idx, const int32_t *cnt, int64_t m, const float *th, int sign) {
+    for (int64_t k = 0; k < m; k++) {
+        double d = (double)((float)cnt[k] * th[idx[k]]);
+        base[idx[k]] = sign > 0 ? base[idx[k]] + d : base[idx[k]] - d;
+    }
+}
+
+/* Events into `out` (EVENT_DTYPE records: t f8 at 0, x u2 at 8, y u2 at 10, p i1 at 12; 13 bytes):
+   sub-step j holds the pixels with count > j, ON then OFF, each in ascending pixel order, at ts[j].
+   `first` (n_steps + 1 int64) is scratch. */
+void build_events(const int32_t *idx_on, const int32_t *cnt_on, int64_t n_on, const int32_t *idx_off,
+                  const int32_t *cnt_off, int64_t n_off, const double *ts, int64_t n_steps, int64_t width,
+                  uint8_t *out, int64_t *first) {
+    memset(first, 0, (size_t)(n_steps + 1) * sizeof(int64_t));
+    for (int64_t k = 0; k < n_on; k++) first[cnt_on[k]]++;  /* pixels with exactly c events */
+    for (int64_t k = 0; k < n_off; k++) first[cnt_off[k]]++;
+    /* step j has the pixels with count > j: N - (those with count <= j) */
+    int64_t remaining = n_on + n_off, start = 0;
+    for (int64_t j = 0; j < n_steps; j++) {
+        int64_t exactly = first[j];  /* count == j: j = 0 never occurs */
+        remaining -= exactly;
+        first[j] = start;
+        start += remaining;
+    }
+    for (int pass = 0; pass < 2; pass++) {
+        const int32_t *idx = pass ? idx_off : idx_on, *cnt = pass ? cnt_off : cnt_on;
+        int64_t m = pass ? n_off : n_on;
+        int8_t p = pass ? -1 : 1;
+        for (int64_t k = 0; k < m; k++) {
+            uint16_t x = (uint16_t)(idx[k] % width), y = (uint16_t)(idx[k] / width);
+            for (int32_t j = 0; j < cnt[k]; j++) {
+                uint8_t *e = out + 13 * first[j]++;
+                memcpy(e, &ts[j], 8);
+                memcpy(e + 8, &x, 2);
+                memcpy(e + 10, &y, 2);
+                memcpy(e + 12, &p, 1);
+            }
+        }
+    }
+}
+
+/* One HDF5 chunk of an event file as the shuffle filter leaves it (pedsnn.events.io): the m rows
+   [t_us, x, y, p01] (uint32, little-endian) as 4 byte planes of the 4m values, and the m float64
+   times as 8 byte planes; rows n..m-1 (the edge chunk's padding) are zeros. */
+void shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, uint8_t *rows, uint8_t *times) {
+    int64_t plane = 4 * m;
+    memset(rows, 0, (size_t)(16 * m));
+    memset(times, 0, (size_t)(8 * m));
+    for (int64_t r = 0; r < n; r++) {
+        const uint8_t *e = ev + 13 * r;
+        double t;
+        uint16_t x, y;
+        int8_t p;
+        memcpy(&t, e, 8);
+        memcpy(&x, e + 8, 2);
+        memcpy(&y, e + 10, 2);
+        memcpy(&p, e + 12, 1);
+        uint32_t v[4] = {(uint32_t)nearbyint(t * 1e6), x, y, p > 0};  /* np.rint: ties to even */
+        for (int c = 0; c < 4; c++)
+            for (int b = 0; b < 4; b++) rows[b * plane + 4 * r + c] = (uint8_t)(v[c] >> (8 * b));
+        uint64_t bits;
+        memcpy(&bits, &t, 8);
+        for (int b = 0; b < 8; b++) times[b * m + r] = (uint8_t)(bits >> (8 * b));
+    }
+}
