@@ -11,6 +11,7 @@ from helpers import SHARED, need, need_emulator_kernel
 
 from pedsnn.errors import PedsnnError
 from pedsnn.events import EventEmulator, preprocess
+from pedsnn.events import emulate
 from pedsnn.events.emulate import draw_normal_f32
 
 CONFIGS = [{}, {"shot_noise_rate_hz": 5.0}, {"refractory_period_s": 0.01},
@@ -89,6 +90,21 @@ def test_noise_draws_are_standard_normal_and_fixed_by_the_seed():
     from scipy import stats
 
     assert stats.kstest(a.ravel()[:200_000], "norm").pvalue > 1e-3
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 100_001])
+def test_c_box_muller_is_numpys_bit_for_bit_and_float64_exact_to_1e6(kernel, n):
+    bits = np.random.default_rng(n).bit_generator.random_raw((n + 1) // 2)
+    c, ref = np.empty(n, np.float32), np.empty(n, np.float32)
+    kernel.normal_from_bits(bits, n, emulate._BOX_MULLER, c)
+    emulate._box_muller_numpy(bits, n, ref)
+    assert np.array_equal(c, ref)
+    # the same transform in float64 with NumPy's own ln / sin / cos
+    u = 1 - ((bits & 0xFFFFFFFF) >> 8) * 2.0 ** -24
+    angle = 2 * np.pi * ((bits >> 32) >> 8) * 2.0 ** -24
+    r = np.sqrt(-2 * np.log(u))
+    exact = np.concatenate([r * np.sin(angle), r * np.cos(angle)])[:n]
+    assert np.max(np.abs(c - exact)) < 1e-6
 
 
 def test_unknown_kernel_is_refused():

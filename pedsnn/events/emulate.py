@@ -1,4 +1,4 @@
-"""DVS event emulator that computes what v2e's `EventEmulator` computes (docs/emulator.md), fast, with NumPy.
+"""DVS event emulator that computes what v2e's `EventEmulator` computes (docs/emulator.md), fast: C or NumPy.
 
 Per pixel and frame (v2e, SensorsINI/v2e `v2ecore/emulator.py` + `emulator_utils.py`):
 
@@ -17,11 +17,13 @@ lie a hair after t: `render.interval_index` accounts for that.
 The float32/float64 split above is v2e's, and it matters: doing everything in float32 changes a few
 per-pixel counts on the v2e reference clip; doing it as above reproduces all of them.
 
-Speed: the per-pixel maths of an 8-bit frame goes through 256-entry look-up tables (cv2.LUT), the
-event counts are only evaluated on the pixels whose diff reaches their threshold, and the events of all sub-steps are built from the active pixels only (each sub-step's
-pixels filtered from the previous one's) instead of v2e's loop over every pixel per sub-step.
-`threads=2` draws the next frame's noise in a background thread. `pedsnn.events.reference` keeps the loop (in torch, the way v2e
-writes it); a test proves both give identical events.
+Speed: the C kernel (`pedsnn.events.kernel`, `kernel="auto"`) does a frame's per-pixel maths in
+one pass and writes the events straight into their array; without a compiler the NumPy path does
+the same operations (256-entry look-up tables for an 8-bit frame, counts only where diff reaches a
+threshold, each sub-step's pixels filtered from the previous one's instead of v2e's loop over every
+pixel per sub-step). Both give the same bits. `threads=2` draws the next frame's noise in a
+background thread. `pedsnn.events.reference` keeps the loop (in torch, the way v2e writes it); a
+test proves all of them give identical events.
 
 Shot noise and the refractory period follow v2e's current semantics (off by default): one uniform
 draw per pixel per frame gives at most one ON and one OFF noise event, stamped with the frame's last
@@ -30,8 +32,8 @@ longer than one sub-step and compares float32 times.
 
 Differences from v2e, all deliberate:
 - randomness comes from a NumPy generator (`seed`), not torch's global one, and the per-frame leak
-  jitter is drawn by Box-Muller (exactly N(0,1), 3x faster than NumPy's float32 ziggurat); so the
-  same seed does not give v2e's numbers, only v2e's statistics;
+  jitter is drawn by Box-Muller from its 64-bit words (N(0,1) to float32 precision; `draw_normal_f32`);
+  so the same seed does not give v2e's numbers, only v2e's statistics;
 - v2e's shuffle of the events sharing one timestamp is not done (events of a sub-step come ON
   first, then OFF, each in row-major order, as v2e builds them before shuffling);
 - the first frame may have any time t_0 ≥ 0 (v2e measures the first Δt from 0 whatever t_0 is);
@@ -48,7 +50,7 @@ from ..errors import PedsnnError
 from . import kernel as _kernel
 
 # bump when the events for the same input and parameters change (recorded in conversion manifests)
-__version__ = "2"  # 2: the leak noise's uniforms from 64-bit words (draw_normal_f32)
+__version__ = "2"  # 2: the leak noise drawn from 64-bit words by float32 polynomials (draw_normal_f32)
 
 EVENT_DTYPE = np.dtype([("t", "<f8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")])
 
@@ -133,28 +135,65 @@ def draw_pixel_parameters(rng, shape, pos_thres, neg_thres, sigma_thres, leak_on
     return out[0], out[1], rate
 
 
-def draw_normal_f32(rng, shape, out=None, work=None):
-    """Standard normal float32 draws by the Box-Muller transform (exact N(0,1); the leak needs one
-    draw per pixel per frame, and this is 3x faster here than NumPy's float32 ziggurat).
-    The uniforms are 24-bit, two from each 64-bit word of the generator (`random_raw`: a third
-    cheaper than `rng.random(dtype=float32)`, which takes them one 32-bit half at a time).
-    work: an optional float32 scratch array of at least 3 * ceil(n / 2) elements, reused between
-    calls (fresh multi-MB temporaries cost page faults); the numbers do not depend on it."""
+# Box-Muller's float32 constants, shared with the C kernel (passed to it, so both use these bits):
+# ln's series in s = (m-1)/(m+1) (1/9 .. 1), sin's and cos's Taylor coefficients (highest first),
+# ln 2, sqrt 2 and the angle step (π/2) 2^-22
+_BOX_MULLER = np.array(
+    [1 / 9, 1 / 7, 1 / 5, 1 / 3, 1.0]
+    + [(-1) ** k / math.factorial(2 * k + 1) for k in range(6, 0, -1)]
+    + [(-1) ** k / math.factorial(2 * k) for k in range(7, 0, -1)]
+    + [math.log(2), math.sqrt(2), math.pi / 2 / 2 ** 22], np.float32)
+
+
+def draw_normal_f32(rng, shape, out=None):
+    """Standard normal float32 draws by the Box-Muller transform, one 64-bit word of `rng` per pair
+    (24-bit uniforms; ln, sin and cos as float32 polynomials accurate to a few ulps, so the draws
+    are N(0,1) to float32 precision). The leak needs one draw per pixel per frame: in the C kernel
+    this is one pass (3x less time than NumPy's vectorised log / sin / cos, 5x less than its float32
+    ziggurat); `_box_muller_numpy` does the same operations, so the draws are the same bits."""
     n = int(np.prod(shape))
     m = (n + 1) // 2
-    if work is None:
-        work = np.empty(3 * m, np.float32)
-    bits = rng.bit_generator.random_raw(m).view(np.uint32)  # 2m words
-    np.right_shift(bits, 8, out=bits)
-    u = np.multiply(bits, _F32(2.0 ** -24), out=work[: 2 * m], dtype=np.float32, casting="unsafe")  # exact
-    u1, u2, c = u[:m], u[m:], work[2 * m: 2 * m + n - m]
-    np.subtract(_F32(1), u1, out=u1)  # (0, 1]: log never sees 0
-    r = np.sqrt(np.multiply(np.log(u1, out=u1), _F32(-2), out=u1), out=u1)
-    a = np.multiply(u2, _F32(2 * math.pi), out=u2)
+    bits = rng.bit_generator.random_raw(m)
     z = np.empty(n, np.float32) if out is None else out.reshape(-1)
-    np.multiply(r[: n - m], np.cos(a[: n - m], out=c), out=z[m:])
-    np.multiply(r, np.sin(a, out=a), out=z[:m])
+    lib = _kernel.load()
+    if lib is not None:
+        lib.normal_from_bits(bits, n, _BOX_MULLER, z)
+    else:
+        _box_muller_numpy(bits, n, z)
     return z.reshape(shape)
+
+
+def _box_muller_numpy(bits, n, z):
+    """csrc/emulate.c's normal_from_bits, operation for operation."""
+    c = _BOX_MULLER
+    m = len(bits)
+    k1 = (bits & 0xFFFFFFFF).astype(np.uint32) >> np.uint32(8)
+    k2 = (bits >> np.uint64(32)).astype(np.uint32) >> np.uint32(8)
+    u = _F32(1) - k1.astype(np.float32) * _F32(2.0 ** -24)
+    b = u.view(np.uint32)
+    e = (b >> np.uint32(23)).astype(np.int32) - 127
+    mm = ((b & np.uint32(0x7FFFFF)) | np.uint32(0x3F800000)).view(np.float32)
+    big = mm > c[19]
+    mm = np.where(big, mm * _F32(0.5), mm)
+    e = e + big
+    s = (mm - _F32(1)) / (mm + _F32(1))
+    s2 = s * s
+    p = np.full(m, c[0], np.float32)
+    for j in range(1, 5):
+        p = p * s2 + c[j]
+    r = np.sqrt(_F32(-2) * (e.astype(np.float32) * c[18] + (_F32(2) * s) * p))
+    phi = (k2 & np.uint32(0x3FFFFF)).astype(np.float32) * c[20]
+    x2 = phi * phi
+    sp, cp = np.full(m, c[5], np.float32), np.full(m, c[11], np.float32)
+    for j in range(6, 11):
+        sp = sp * x2 + c[j]
+    for j in range(12, 18):
+        cp = cp * x2 + c[j]
+    S, C = (sp * x2 + _F32(1)) * phi, cp * x2 + _F32(1)
+    odd, neg_s, neg_c = (k2 >> np.uint32(22)) & 1 == 1, (k2 >> np.uint32(22)) & 2 == 2, ((k2 >> np.uint32(22)) + 1) & 2 == 2
+    sa, ca = np.where(odd, C, S), np.where(odd, S, C)
+    z[:m] = r * np.where(neg_s, -sa, sa)
+    z[m:] = (r * np.where(neg_c, -ca, ca))[: n - m]
 
 
 def draw_uniform_f32(rng, shape):
@@ -314,7 +353,6 @@ class EventEmulator:
         self._buf_b = np.empty(shape, self._dtype)
         self._diff = np.empty(shape, self._dtype)
         self._leak = [np.empty(shape, np.float32), np.empty(shape, np.float32)]  # two: one may be in the thread
-        self._normal_work = np.empty(3 * ((self.width * self.height + 1) // 2), np.float32)
         self._noise_next = None  # threads=2: the future of the next frame's noise draws
         self._counts = None  # the last interval's per-pixel event counts, for net_counts()
         self.t_previous = None
@@ -529,7 +567,7 @@ class EventEmulator:
         shot-noise uniforms; None for those that are off."""
         z = rand = None
         if self.noise_rate is not None:
-            z = draw_normal_f32(self._rng, leak.shape, out=leak, work=self._normal_work)
+            z = draw_normal_f32(self._rng, leak.shape, out=leak)
         if self.shot_noise_rate_hz > 0:
             rand = draw_uniform_f32(self._rng, (self.height, self.width)).reshape(-1)
         return z, rand

@@ -21,7 +21,9 @@ from .. import kernel_cache
 from ..atomic import atomic_path
 
 SOURCE = Path(__file__).with_name("csrc") / "emulate.c"
-FLAGS = ["-O3", "-ffp-contract=off", "-fno-trapping-math", "-fPIC", "-shared", "-std=c99"]
+# no FMA contraction (the NumPy path rounds every product); no trapping / errno, which only lets the
+# compiler vectorise the selects and sqrtf (the same results)
+FLAGS = ["-O3", "-ffp-contract=off", "-fno-trapping-math", "-fno-math-errno", "-fPIC", "-shared", "-std=c99"]
 NAME = "pedsnn_emulate"
 _lib = None
 _error = None
@@ -37,6 +39,7 @@ SIGNATURES = {
     "add_counts": (None, [_f64, _i32, _i32, _i64_t, _f32, _int]),
     "build_events": (None, [_i32, _i32, _i64_t, _i32, _i32, _i64_t, _f64, _i64_t, _i64_t, _any, _i64]),
     "shuffled_chunk": (None, [_any, _i64_t, _i64_t, _u8, _u8]),
+    "normal_from_bits": (None, [np.ctypeslib.ndpointer(np.uint64, flags="C_CONTIGUOUS"), _i64_t, _f32, _f32]),
 }
 
 
@@ -47,15 +50,25 @@ def _compiler():
     raise RuntimeError("no C compiler found (set $CC or install gcc)")
 
 
+def _isa_flags():
+    """-mavx2 where the CPU has it (8 floats a step; the same results). The flags are part of the
+    cache folder's name, so a build is never loaded on a CPU without its instructions."""
+    try:
+        return ["-mavx2"] if " avx2" in Path("/proc/cpuinfo").read_text() else []
+    except OSError:
+        return []
+
+
 def _build():
     cc = _compiler()
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.split("\n")[0]
-    folder = kernel_cache.build_dir([SOURCE], FLAGS, f"{cc} {version}")
+    flags = FLAGS + _isa_flags()
+    folder = kernel_cache.build_dir([SOURCE], flags, f"{cc} {version}")
     lib = folder / f"{NAME}.so"
     with kernel_cache.build_lock(folder, NAME, notice=False):
         if not lib.exists():
             with atomic_path(lib) as tmp:  # a killed build never leaves a half-written library
-                r = subprocess.run([cc, *FLAGS, str(SOURCE), "-o", str(tmp), "-lm"], capture_output=True, text=True)
+                r = subprocess.run([cc, *flags, str(SOURCE), "-o", str(tmp), "-lm"], capture_output=True, text=True)
                 if r.returncode != 0:
                     raise RuntimeError(f"{cc} failed: {(r.stderr or r.stdout).strip()}")
     handle = ctypes.CDLL(str(lib))

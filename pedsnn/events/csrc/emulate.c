@@ -145,3 +145,46 @@ void shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, uint8_t *rows, uint
         for (int b = 0; b < 8; b++) times[b * m + r] = (uint8_t)(bits >> (8 * b));
     }
 }
+
+/* Standard normals by Box-Muller from 64-bit random words (pedsnn.events.emulate.draw_normal_f32,
+   whose NumPy twin performs the same float32 operations in the same order). Word i gives pair i:
+   u = 1 - (low 32 bits >> 8) 2^-24 in (0, 1] and the angle 2π k 2^-24 from k = high 32 bits >> 8,
+   split exactly into its quadrant (k's top 2 bits) and φ in [0, π/2). ln u, sin φ and cos φ are
+   polynomials (`c`: ln's 5 coefficients, sin's 6, cos's 7, then ln 2, √2 and the φ scale), accurate
+   to a few float32 ulps. z[i] = r sin(angle), z[m + i] = r cos(angle) with m = ceil(n / 2). */
+static inline void box_muller(uint64_t w, const float *c, float *zs, float *zc) {
+    uint32_t k1 = (uint32_t)w >> 8, k2 = (uint32_t)(w >> 32) >> 8;
+    float u = 1.0f - (float)k1 * 0x1p-24f;
+    uint32_t b;
+    memcpy(&b, &u, 4);
+    int32_t e = (int32_t)(b >> 23) - 127;
+    uint32_t mb = (b & 0x7fffffu) | 0x3f800000u;
+    float mm;
+    memcpy(&mm, &mb, 4);
+    int big = mm > c[19];
+    mm = big ? mm * 0.5f : mm;
+    e = big ? e + 1 : e;
+    float s = (mm - 1.0f) / (mm + 1.0f), s2 = s * s;
+    float p = c[0];
+    for (int j = 1; j < 5; j++) p = p * s2 + c[j];
+    float ln = (float)e * c[18] + (2.0f * s) * p;
+    float r = sqrtf(-2.0f * ln);
+    float phi = (float)(k2 & 0x3fffffu) * c[20], x2 = phi * phi;
+    float sp = c[5], cp = c[11];
+    for (int j = 6; j < 11; j++) sp = sp * x2 + c[j];
+    for (int j = 12; j < 18; j++) cp = cp * x2 + c[j];
+    float S = (sp * x2 + 1.0f) * phi, C = cp * x2 + 1.0f;
+    uint32_t q = k2 >> 22;
+    float sa = (q & 1) ? C : S, ca = (q & 1) ? S : C;
+    *zs = r * ((q & 2) ? -sa : sa);
+    *zc = r * (((q + 1) & 2) ? -ca : ca);
+}
+
+void normal_from_bits(const uint64_t *bits, int64_t n, const float *c, float *z) {
+    int64_t m = (n + 1) / 2;
+    for (int64_t i = 0; i < n - m; i++) box_muller(bits[i], c, &z[i], &z[m + i]);
+    if (n % 2) {
+        float unused;
+        box_muller(bits[m - 1], c, &z[m - 1], &unused);
+    }
+}
