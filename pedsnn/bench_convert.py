@@ -10,7 +10,9 @@ JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one r
   time is the `events_h5` stage): where the time goes now;
 - "pedsnn": `pedsnn.convert.run_jobs` as `pedsnn convert` runs it (frames decoded ahead, events
   compressed by the background writer), with 1 and 2 worker processes (2 workers: 2 clips);
-- "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events.
+- "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events,
+  and of `pedsnn convert`'s writer itself ("pedsnn writer, gzip|blosc": chunks laid out in C,
+  libdeflate or Blosc, from the events to the file).
 Each number comes with the load average, since the host may be shared. The JAAD projection
 divides JAAD's 82,032 frames by the frames/s.
 """
@@ -189,9 +191,10 @@ def h5_codecs(events_path, n_events=2_000_000):
     """Write/read CPU seconds and size (fraction of the raw bytes) of HDF5 options on real events."""
     import h5py
 
-    from .events.io import _rows, read_h5
+    from .events.io import EventFileWriter, _rows, read_h5
 
-    rows, t = _rows(read_h5(events_path)[:n_events], events_path)
+    events = read_h5(events_path)[:n_events]
+    rows, t = _rows(events, events_path)
     raw = rows.nbytes + t.nbytes
     options = {f"gzip{lvl}{'+shuffle' if sh else ''}": dict(compression="gzip", compression_opts=lvl, shuffle=sh)
                for lvl in (1, 4, 6) for sh in (False, True)}
@@ -221,6 +224,16 @@ def h5_codecs(events_path, n_events=2_000_000):
                 out.append({"codec": name, "chunk_rows": chunk, "write_cpu_s_per_1M": round(w / len(rows) * 1e6, 4),
                             "read_cpu_s_per_1M": round(r / len(rows) * 1e6, 4),
                             "size_fraction": round(p.stat().st_size / raw, 4), "plain_h5py": name.startswith("gzip")})
+        for codec in ("gzip", "blosc"):  # the writer `pedsnn convert` uses (its thread's CPU time included)
+            p = Path(tmp) / "w.h5"
+            c0 = time.process_time()
+            w = EventFileWriter(p, codec=codec)
+            for lo in range(0, len(events), 100_000):  # frame-sized blocks
+                w.add(events[lo:lo + 100_000])
+            w.close()
+            out.append({"codec": f"pedsnn writer, {codec}", "chunk_rows": w.chunk_rows,
+                        "write_cpu_s_per_1M": round((time.process_time() - c0) / len(rows) * 1e6, 4),
+                        "size_fraction": round(p.stat().st_size / raw, 4), "plain_h5py": codec == "gzip"})
     return {"events": len(rows), "options": out}
 
 

@@ -155,3 +155,19 @@ def test_emulate_frames_renders_what_the_events_give():
     for s in steps[1:]:
         want = to_source_frames(s.events, np.array([(s.index - 1) / 10, s.index / 10]), 160, 90)[0]
         assert np.array_equal(s.dvs, want)
+
+
+@pytest.mark.parametrize("sizes", [[0, 5, 1024, 0, 3000, 1], [1023, 1, 1024, 2047], [5000], [1, 1, 1]])
+def test_background_writer_keeps_every_event_whatever_the_block_sizes(tmp_path, sizes):
+    """Blocks shorter, equal to and longer than a chunk, and straddling chunk edges."""
+    rng = np.random.default_rng(len(sizes))
+    ev = np.zeros(sum(sizes), EVENT_DTYPE)
+    ev["t"] = np.sort(rng.uniform(0, 3, len(ev)))
+    ev["x"], ev["y"], ev["p"] = rng.integers(0, 960, len(ev)), rng.integers(0, 540, len(ev)), rng.choice([-1, 1], len(ev))
+    w = EventFileWriter(tmp_path / "e.h5", chunk_rows=1024)
+    for lo, hi in zip(np.cumsum([0] + sizes[:-1]), np.cumsum(sizes)):
+        w.add(ev[lo:hi])
+    w.close()
+    assert np.array_equal(read_h5(tmp_path / "e.h5"), ev)
+    with h5py.File(tmp_path / "e.h5") as f:
+        assert f["events"].shape == (len(ev), 4)

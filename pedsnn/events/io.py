@@ -273,8 +273,7 @@ class EventFileWriter:
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-writer")
         self._queue = queue.Queue(maxsize=queue_blocks)
         self._error = None
-        self._pending = []  # events not yet a whole chunk
-        self._n_pending = 0
+        self._carry = np.empty(0, EVENT_DTYPE)  # events not yet a whole chunk
         self._file = self._open()
         self._thread = threading.Thread(target=self._work, name="pedsnn-event-writer", daemon=True)
         self._thread.start()
@@ -309,7 +308,7 @@ class EventFileWriter:
         self._thread.join()
         try:
             self._raise()
-            self._write_rows(final=True)
+            self._write(self._carry[:0], final=True)
             if frame_idx is not None:
                 fi = np.asarray(frame_idx)
                 if fi.ndim != 1 or (len(fi) and (fi.min() < 0 or fi.max() > self.n_events or np.any(np.diff(fi) < 0))):
@@ -344,22 +343,31 @@ class EventFileWriter:
                     _check_events(events, self.path)
                     if events.dtype != EVENT_DTYPE:  # another caller's field types: one layout to concatenate
                         events = _as_events(*(events[k] for k in "txyp"), self.path)
-                    self._pending.append(events)
-                    self._n_pending += len(events)
-                    self._write_rows()
+                    self._write(events)
                 except Exception as e:  # kept for the caller; the queue still drains so add() never blocks
                     self._error = e
 
-    def _write_rows(self, final=False):
-        """Write the pending events: whole chunks (all of them when `final`)."""
+    def _write(self, events, final=False):
+        """Write whole chunks of the carried-over and the new events (all of them when `final`, the
+        edge chunk padded); carry the rest. Chunks are slices of the caller's block: only the one
+        that straddles two blocks is copied."""
         c = self.chunk_rows
-        n = self._n_pending if final else self._n_pending // c * c
-        if n == 0:
-            return
-        events = np.concatenate(self._pending)
-        self._pending = [events[n:]] if n < len(events) else []
-        self._n_pending = len(events) - n
-        events = events[:n]
+        if len(self._carry):
+            head = events[: c - len(self._carry)]
+            events = events[len(head):]
+            self._carry = np.concatenate([self._carry, head])
+            if len(self._carry) == c or final:
+                self._write_chunks(self._carry)
+                self._carry = events[:0]
+        if len(self._carry) == 0:  # (else the new block fit in the carry)
+            n = len(events) if final else len(events) // c * c
+            if n:
+                self._write_chunks(events[:n])
+            self._carry = events[n:]
+
+    def _write_chunks(self, events):
+        """Append `events` (whole chunks, but for the very last write) to the datasets."""
+        c, n = self.chunk_rows, len(events)
         datasets = [self._file["events"]] + ([self._file["events_t"]] if self.exact_t else [])
         start = datasets[0].shape[0]  # a multiple of the chunk size until the final write
         for d in datasets:
