@@ -50,13 +50,20 @@ def _compiler():
     raise RuntimeError("no C compiler found (set $CC or install gcc)")
 
 
+AVX512 = ("avx512f", "avx512dq", "avx512vl", "avx512bw")
+
+
 def _isa_flags():
-    """-mavx2 where the CPU has it (8 floats a step; the same results). The flags are part of the
-    cache folder's name, so a build is never loaded on a CPU without its instructions."""
+    """The widest vector ISA the CPU has (AVX-512, else AVX2; the same results, more floats a step).
+    The flags are part of the cache folder's name, so a build is never loaded on a CPU without them."""
     try:
-        return ["-mavx2"] if " avx2" in Path("/proc/cpuinfo").read_text() else []
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
         return []
+    flags = set(next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), []))
+    if set(AVX512) <= flags:
+        return ["-mavx2", *(f"-m{f}" for f in AVX512)]
+    return ["-mavx2"] if "avx2" in flags else []
 
 
 def _build():
