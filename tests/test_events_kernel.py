@@ -140,3 +140,15 @@ def test_event_file_chunks_laid_out_in_c_are_numpys_bytes(monkeypatch):
     for n, got in zip((2048, 700, 0), c):
         want = io.shuffled_chunk(ev[:n], 2048)
         assert all(np.array_equal(a, b) for a, b in zip(got, want)), n
+
+
+@pytest.mark.parametrize("field, value, message", [("p", 0, "event polarities must be"), ("t", np.nan, "event times must"),
+                                                   ("t", -1.0, "event times must"), ("t", 1e5, "event times must")])
+def test_event_file_chunks_refuse_bad_events_by_name(field, value, message):
+    from pedsnn.events import io
+
+    ev = np.zeros(10, io.EVENT_DTYPE)
+    ev["p"] = 1
+    ev[field][4] = value
+    with pytest.raises(PedsnnError, match=f"run.h5: {message}"):
+        io.shuffled_chunk(ev, 16, "run.h5")

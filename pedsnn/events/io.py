@@ -226,18 +226,18 @@ GZIP_LEVEL = 4
 CHUNK_ROWS = 16384
 
 
-def shuffled_chunk(events, m):
-    """(rows, times): one chunk of `events` (<= m of them) laid out as HDF5's shuffle filter
-    leaves the `events` and `events_t` datasets' chunks of m rows (the edge chunk zero-padded);
-    in one C pass when the emulator's kernel is built (the same bytes)."""
+def shuffled_chunk(events, m, path="events"):
+    """(rows, times): one chunk of `events` (<= m of them, checked as `_check_events` does) laid out
+    as HDF5's shuffle filter leaves the `events` and `events_t` datasets' chunks of m rows (the
+    edge chunk zero-padded); in one C pass when the emulator's kernel is built (the same bytes)."""
     from . import kernel
 
     lib = kernel.load()
     if lib is not None and events.dtype == EVENT_DTYPE and sys.byteorder == "little":
         rows, times = np.empty(16 * m, np.uint8), np.empty(8 * m, np.uint8)
-        lib.shuffled_chunk(np.ascontiguousarray(events), len(events), m, rows, times)
-        return rows, times
-    r, t = _rows(events, "events")
+        if lib.shuffled_chunk(np.ascontiguousarray(events), len(events), m, MAX_T_S, rows, times):
+            return rows, times
+    r, t = _rows(events, path)  # (also where a bad event is named)
     rows, times = np.zeros((m, 4), np.uint32), np.zeros(m, np.float64)
     rows[: len(r)], times[: len(t)] = r, t
     return tuple(np.ascontiguousarray(a.reshape(-1).view(np.uint8).reshape(-1, a.itemsize).T).reshape(-1)
@@ -340,9 +340,10 @@ class EventFileWriter:
                 return
             if self._error is None:
                 try:
-                    _check_events(events, self.path)
                     if events.dtype != EVENT_DTYPE:  # another caller's field types: one layout to concatenate
+                        _check_events(events, self.path)
                         events = _as_events(*(events[k] for k in "txyp"), self.path)
+                    # (EVENT_DTYPE blocks are checked as their chunks are laid out)
                     self._write(events)
                 except Exception as e:  # kept for the caller; the queue still drains so add() never blocks
                     self._error = e
@@ -377,5 +378,5 @@ class EventFileWriter:
                 d[start:] = data
             return
         for lo in range(0, n, c):  # laid out and compressed here, stored as is: HDF5's filters are not run
-            for d, chunk in zip(datasets, shuffled_chunk(events[lo:lo + c], c)):
+            for d, chunk in zip(datasets, shuffled_chunk(events[lo:lo + c], c, self.path)):
                 d.id.write_direct_chunk((start + lo,) + (0,) * (d.ndim - 1), _deflate(chunk))

@@ -38,7 +38,7 @@ SIGNATURES = {
                           _i32, _i32, _i32, _i32, _i64]),
     "add_counts": (None, [_f64, _i32, _i32, _i64_t, _f32, _int]),
     "build_events": (None, [_i32, _i32, _i64_t, _i32, _i32, _i64_t, _f64, _i64_t, _i64_t, _any, _i64]),
-    "shuffled_chunk": (None, [_any, _i64_t, _i64_t, _u8, _u8]),
+    "shuffled_chunk": (_int, [_any, _i64_t, _i64_t, ctypes.c_double, _u8, _u8]),
     "normal_from_bits": (None, [np.ctypeslib.ndpointer(np.uint64, flags="C_CONTIGUOUS"), _i64_t, _f32, _f32]),
 }
 

@@ -123,8 +123,10 @@ void build_events(const int32_t *idx_on, const int32_t *cnt_on, int64_t n_on, co
 
 /* One HDF5 chunk of an event file as the shuffle filter leaves it (pedsnn.events.io): the m rows
    [t_us, x, y, p01] (uint32, little-endian) as 4 byte planes of the 4m values, and the m float64
-   times as 8 byte planes; rows n..m-1 (the edge chunk's padding) are zeros. */
-void shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, uint8_t *rows, uint8_t *times) {
+   times as 8 byte planes; rows n..m-1 (the edge chunk's padding) are zeros. Returns 0 if an event
+   has a time outside 0..max_t (or NaN) or a polarity other than +-1 (the caller names it). */
+int shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, double max_t, uint8_t *rows, uint8_t *times) {
+    int ok = 1;
     int64_t plane = 4 * m;
     memset(rows, 0, (size_t)(16 * m));
     memset(times, 0, (size_t)(8 * m));
@@ -137,6 +139,7 @@ void shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, uint8_t *rows, uint
         memcpy(&x, e + 8, 2);
         memcpy(&y, e + 10, 2);
         memcpy(&p, e + 12, 1);
+        ok &= (t >= 0.0) & (t <= max_t) & ((p == 1) | (p == -1));
         uint32_t v[4] = {(uint32_t)nearbyint(t * 1e6), x, y, p > 0};  /* np.rint: ties to even */
         for (int c = 0; c < 4; c++)
             for (int b = 0; b < 4; b++) rows[b * plane + 4 * r + c] = (uint8_t)(v[c] >> (8 * b));
@@ -144,6 +147,7 @@ void shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, uint8_t *rows, uint
         memcpy(&bits, &t, 8);
         for (int b = 0; b < 8; b++) times[b * m + r] = (uint8_t)(bits >> (8 * b));
     }
+    return ok;
 }
 
 /* Standard normals by Box-Muller from 64-bit random words (pedsnn.events.emulate.draw_normal_f32,
