@@ -2,7 +2,9 @@
 
 Real footage (`../shared/data/video/vtest.avi`, 10 fps) is decoded and pre-processed once (to the
 uint8 grey frames `pedsnn convert` feeds it), then each emulator runs the same frames on one thread
-with the default (paper) parameters and the same seed; only `generate_events` is timed:
+with the default (paper) parameters and the same seed; only `generate_events` is timed, for the
+fast paths the fastest of FAST_RUNS passes with a fresh emulator each (a shared host's bursts and
+a fresh process's first allocations otherwise decide a sub-second pass):
 `fast_fps` is EventEmulator with its C kernel (pedsnn.events.kernel), `fast_numpy_fps` the same
 class on its NumPy path, `reference_fps` the torch loop written the way v2e writes it, and
 `fast_threads2_fps` the C kernel with the noise drawn in a second thread. All events must be identical.
@@ -21,6 +23,7 @@ from .emulate import EventEmulator, preprocess
 
 VIDEO = Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "vtest.avi"
 SIZES = ((960, 540), (320, 180))
+FAST_RUNS = 3  # the fast paths: the fastest of 3 passes (a pass takes < 1 s; the reference's 20 s, once)
 
 
 def read_frames(path, n):
@@ -40,23 +43,32 @@ def read_frames(path, n):
     return frames, fps
 
 
-def _run(emulator, frames, fps):
-    """(wall seconds, CPU seconds, events per frame); CPU time is what one core costs on a loaded machine."""
-    out = []
-    start, cpu = time.perf_counter(), time.process_time()
-    for i, f in enumerate(frames):
-        out.append(emulator.generate_events(f, i / fps))
-    return time.perf_counter() - start, time.process_time() - cpu, out
+def _run(make, frames, fps, runs=1):
+    """(wall seconds, CPU seconds, events per frame) of the fastest of `runs` passes, each with a
+    fresh emulator from `make()`; CPU time is what one core costs on a loaded machine."""
+    best = None
+    for _ in range(runs):
+        emulator, out = make(), []
+        start, cpu = time.perf_counter(), time.process_time()
+        for i, f in enumerate(frames):
+            out.append(emulator.generate_events(f, i / fps))
+        r = (time.perf_counter() - start, time.process_time() - cpu, out)
+        best = r if best is None or r[0] < best[0] else best
+    return best
 
 
 def bench_size(bgr_frames, fps, width, height, seed=0):
     from .reference import ReferenceEmulator
 
     frames = [preprocess(f, width, height, np.uint8) for f in bgr_frames]
-    fast_s, fast_cpu, fast_ev = _run(EventEmulator(width, height, seed=seed, kernel="c"), frames, fps)
-    np_s, np_cpu, np_ev = _run(EventEmulator(width, height, seed=seed, kernel="numpy"), frames, fps)
-    ref_s, ref_cpu, ref_ev = _run(ReferenceEmulator(width, height, seed=seed), frames, fps)
-    two_s, two_cpu, two_ev = _run(EventEmulator(width, height, seed=seed, threads=2, kernel="c"), frames, fps)
+
+    def fast(**kw):
+        return lambda: EventEmulator(width, height, seed=seed, **kw)
+
+    fast_s, fast_cpu, fast_ev = _run(fast(kernel="c"), frames, fps, FAST_RUNS)
+    np_s, np_cpu, np_ev = _run(fast(kernel="numpy"), frames, fps, FAST_RUNS)
+    ref_s, ref_cpu, ref_ev = _run(lambda: ReferenceEmulator(width, height, seed=seed), frames, fps)
+    two_s, two_cpu, two_ev = _run(fast(kernel="c", threads=2), frames, fps, FAST_RUNS)
     for name, other in (("reference", ref_ev), ("numpy path", np_ev), ("threads=2", two_ev)):
         for i, (a, b) in enumerate(zip(fast_ev, other)):
             if not np.array_equal(a, b):
@@ -70,6 +82,7 @@ def bench_size(bgr_frames, fps, width, height, seed=0):
             "reference_fps_cpu": round(len(frames) / ref_cpu, 2), "fast_fps_cpu": round(len(frames) / fast_cpu, 2),
             "fast_numpy_fps_cpu": round(len(frames) / np_cpu, 2),
             "fast_threads2_fps": round(len(frames) / two_s, 2), "identical_events": True,
+            "runs": {"fast": FAST_RUNS, "reference": 1},
             "loadavg": _loadavg()}
 
 
