@@ -127,7 +127,7 @@ def vtest_grey(n=12, size=(160, 90)):
 @pytest.mark.parametrize("kw", [{}, {"shot_noise_rate_hz": 20.0}, {"refractory_period_s": 0.01, "shot_noise_rate_hz": 5.0},
                                 {"model": "paper"}, {"timestamps": "float64", "cutoff_hz": 0.0}])
 def test_source_frames_from_the_emulator_counts_equal_the_rendered_events(kw):
-    from pedsnn.events.render import interval_index, source_frame_from_net, to_source_frames
+    from pedsnn.events.render import interval_index, source_frame_from_net, source_frame_from_sign, to_source_frames
 
     frames = vtest_grey()
     frames[6] = np.clip(frames[6] * 1.8, 0, 255)  # a flash: many events per pixel, many sub-steps
@@ -140,6 +140,8 @@ def test_source_frames_from_the_emulator_counts_equal_the_rendered_events(kw):
         assert np.all(interval_index(np.array(bounds), np.array([t0, t1])) == 0)  # the counts path is taken
         want = to_source_frames(events, np.array([t0, t1]), 160, 90)[0]
         assert np.array_equal(source_frame_from_net(net), want), f"frame {i}"
+        sign, sign_bounds = emu.net_sign()
+        assert np.array_equal(source_frame_from_sign(sign), want) and sign_bounds == bounds, f"frame {i}"
         assert np.abs(net).sum() >= abs(int(events["p"].sum())) and len(events) > 0
 
 

@@ -33,7 +33,7 @@ from ..errors import PedsnnError
 from . import emulate, formats
 from .emulate import EmulatorParams, EventEmulator, preprocess
 from .io import EventFileWriter
-from .render import interval_index, is_empty_frame, source_frame_from_net, to_source_frames
+from .render import interval_index, is_empty_frame, source_frame_from_sign, to_source_frames
 from .sources import check_fps, prefetch
 
 MANIFEST = "manifest.json"
@@ -178,9 +178,9 @@ def _source_frame(emu, events, t_prev, t):
     """The interval's SOURCE frame from the emulator's per-pixel counts (no binning of the events);
     from the events when a sub-step time could fall outside (t_prev, t] (then some events would not
     count), so the frame is always the one to_source_frames gives."""
-    net, (first, last) = emu.net_counts()
+    sign, (first, last) = emu.net_sign()
     if np.all(interval_index(np.array([first, last]), np.array([t_prev, t])) == 0):
-        return source_frame_from_net(net)
+        return source_frame_from_sign(sign)
     return to_source_frames(events, np.array([t_prev, t]), emu.width, emu.height)[0]
 
 

@@ -562,6 +562,20 @@ class EventEmulator:
             net[noise_off] -= 1
         return net.reshape(self.height, self.width), (float(ts.min()), float(ts.max()))
 
+    def net_sign(self):
+        """The sign of `net_counts()` (int8 [height, width]: 1, 0, -1) and the same time range,
+        without building the counts: all a SOURCE frame needs (render.source_frame_from_sign)."""
+        if self._counts is None:
+            return None
+        idx_on, c_on, idx_off, c_off, noise_on, _, ts = self._counts
+        if noise_on is not None:  # a noise event may cancel a pixel's count
+            net, span = self.net_counts()
+            return np.sign(net).astype(np.int8), span
+        sign = np.zeros(self.width * self.height, np.int8)
+        sign[idx_on[c_on > 0]] = 1  # a pixel is ON or OFF, never both (a refractory filter may drop all)
+        sign[idx_off[c_off > 0]] = -1
+        return sign.reshape(self.height, self.width), (float(ts.min()), float(ts.max()))
+
     def _draw_noise(self, leak):
         """This frame's random draws, in v2e's order: the leak jitter's N(0,1) (into `leak`) and the
         shot-noise uniforms; None for those that are off."""

@@ -5,6 +5,7 @@ One frame per inter-frame interval (t_{i-1}, t_i]; an interval without events st
 for an empty interval and drops the last event of each call; neither is copied.
 """
 
+import cv2
 import numpy as np
 
 from ..errors import PedsnnError
@@ -104,6 +105,15 @@ def source_frame_from_net(net):
     frame[net > 0] = 255
     frame[net < 0] = 0
     return frame
+
+
+_SIGN_LUT = np.full(256, NEUTRAL, np.uint8)
+_SIGN_LUT[1], _SIGN_LUT[255] = 255, 0  # int8 1 and -1 seen as uint8
+
+
+def source_frame_from_sign(sign):
+    """`source_frame_from_net` from the counts' sign alone (int8 1 / 0 / -1; EventEmulator.net_sign)."""
+    return cv2.LUT(np.ascontiguousarray(sign, np.int8).view(np.uint8), _SIGN_LUT)
 
 
 def to_polarity_counts(events, frame_times, width, height):
