@@ -28,9 +28,7 @@ def atomic_path(path):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     _remove(tmp)
-    for old in path.parent.glob(f".{glob.escape(path.name)}.tmp-*"):  # left by a killed writer
-        if is_stale(old):
-            _remove(old)
+    remove_stale_temps(path)
     try:
         yield tmp
         sync(tmp)
@@ -40,6 +38,14 @@ def atomic_path(path):
         _fsync(path.parent)
     finally:
         _remove(tmp)
+
+
+def remove_stale_temps(path):
+    """The temporaries of `path` that killed writers left (`.NAME.tmp-PID`, PID gone); one whose
+    process still runs belongs to a concurrent writer and stays."""
+    for old in Path(path).parent.glob(f".{glob.escape(Path(path).name)}.tmp-*"):
+        if is_stale(old):
+            _remove(old)
 
 
 def _remove(p):

@@ -20,7 +20,6 @@ empty-frame filter is the paper's for JAAD: on by default for a JAAD root, off f
 import argparse
 import dataclasses
 import os
-import shutil
 import sys
 import time
 import warnings
@@ -36,7 +35,7 @@ from .events.convert import (EVENTS_FORMATS, ConvertParams, convert_sequence, da
                              written_by_pedsnn)
 from .events.emulate import MODELS, EmulatorParams
 from .events.sources import FolderSource, check_fps, is_video_file, list_frame_files, open_source
-from .locks import folder_lock, is_stale
+from .locks import folder_lock
 from .paths import check_apart
 
 JAAD_FPS = 30000 / 1001  # 29.97: what the JAAD clips declare; used for `images/` without --fps
@@ -195,18 +194,6 @@ def plan_jobs(args):
     return jobs, notes
 
 
-def remove_stale_temps(out_dir):
-    """Temporary folders a killed run left beside `out_dir` (`.NAME.tmp-PID`, see atomic_path);
-    one whose process still runs belongs to a concurrent conversion and stays."""
-    for p in out_dir.parent.glob(f".{out_dir.name}.tmp-*"):
-        if not is_stale(p):
-            continue
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
-
-
 def _differences(a, b, prefix=""):
     keys = sorted(set(a) | set(b))
     out = []
@@ -247,7 +234,6 @@ def job_state(job, overwrite):
 
 def run_job(job, progress=None):
     src = job["source"]
-    remove_stale_temps(job["out_dir"])
     info = src.info()
     info["run_seed"] = job["run_seed"]  # the sequence's seed derives from it and the name
     if job["labels_info"]:

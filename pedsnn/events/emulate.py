@@ -145,17 +145,19 @@ _BOX_MULLER = np.array(
     + [math.log(2), math.sqrt(2), math.pi / 2 / 2 ** 22], np.float32)
 
 
-def draw_normal_f32(rng, shape, out=None):
+def draw_normal_f32(rng, shape, out=None, kernel="auto"):
     """Standard normal float32 draws by the Box-Muller transform, one 64-bit word of `rng` per pair
     (24-bit uniforms; ln, sin and cos as float32 polynomials accurate to a few ulps, so the draws
-    are N(0,1) to float32 precision). The leak needs one draw per pixel per frame: in the C kernel
-    this is one pass (3x less time than NumPy's vectorised log / sin / cos, 5x less than its float32
-    ziggurat); `_box_muller_numpy` does the same operations, so the draws are the same bits."""
+    are N(0,1) to float32 precision). The leak needs one draw per pixel per frame: the C kernel
+    (kernel "auto" where it builds, or "c") does them in one vectorised pass, 2x faster than NumPy's
+    own float32 uniforms + log / sin / cos and 5x faster than its float32 ziggurat (960x540, side
+    by side here); the NumPy twin (`_box_muller_numpy`, kernel "numpy" or no compiler) performs
+    the same operations, so the draws are the same bits, but takes about 6x the C kernel's time."""
     n = int(np.prod(shape))
     m = (n + 1) // 2
     bits = rng.bit_generator.random_raw(m)
     z = np.empty(n, np.float32) if out is None else out.reshape(-1)
-    lib = _kernel.load()
+    lib = _kernel.load() if kernel != "numpy" else None
     if lib is not None:
         lib.normal_from_bits(bits, n, _BOX_MULLER, z)
     else:
@@ -464,7 +466,7 @@ class EventEmulator:
         self._submit_noise()
         use_c = self._lib is not None and u8 is not None
         refractory = self.refractory_period_s > 0
-        if use_c:  # the same step in one C pass; it updates base itself unless a refractory filter may
+        if use_c:  # one C pass; it also updates base unless a refractory filter may drop events
             idx_on, c_on, idx_off, c_off, n_events = self._step_c(u8, z, dt, update_base=not refractory)
         else:
             idx_on, c_on, idx_off, c_off = self._step_numpy(u8, v64, z, dt)
@@ -581,7 +583,7 @@ class EventEmulator:
         shot-noise uniforms; None for those that are off."""
         z = rand = None
         if self.noise_rate is not None:
-            z = draw_normal_f32(self._rng, leak.shape, out=leak)
+            z = draw_normal_f32(self._rng, leak.shape, out=leak, kernel=self.kernel)
         if self.shot_noise_rate_hz > 0:
             rand = draw_uniform_f32(self._rng, (self.height, self.width)).reshape(-1)
         return z, rand

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from pedsnn.convert import remove_stale_temps
+from pedsnn.atomic import remove_stale_temps
 from pedsnn.errors import PedsnnError
 from pedsnn.locks import LOCK_NAME, folder_lock
 from pedsnn import kernel_cache
