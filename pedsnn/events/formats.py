@@ -306,7 +306,8 @@ def write_events(path, events, fmt=None, width=None, height=None):
 
 class FormatWriter:
     """A growing event file in any of WRITE_FORMATS: `add(events)` chunk by chunk, then `close()`
-    (or use `with`). h5 and npz go through `pedsnn.events.io`, the camera formats through faery.
+    (or use `with`). h5 is `pedsnn.events.io.EventFileWriter` (its background writer), npz goes
+    through `pedsnn.events.io` too, the camera formats through faery.
 
     Written under a temporary name beside `path` and renamed by `close()`; on an error (or `abort()`)
     the temporary is removed. Events must come in time order (t non-decreasing across all chunks);
@@ -325,8 +326,12 @@ class FormatWriter:
         self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.n_events, self.t_last_us = 0, -1
-        self.buffer, self.encoder, self.started = [], None, False
-        if self.fmt not in ("h5", "npz"):
+        self.buffer, self.encoder, self.h5 = [], None, None
+        if self.fmt == "h5":  # it writes its own temporary and renames it
+            from .io import EventFileWriter
+
+            self.h5 = EventFileWriter(self.path, attrs={"width": self.width, "height": self.height})
+        elif self.fmt != "npz":
             self.encoder = _encoder(self.tmp, self.fmt, self.width, self.height).__enter__()
 
     def __enter__(self):
@@ -340,7 +345,6 @@ class FormatWriter:
         return False
 
     def add(self, events):
-        from . import io
 
         t_us = self._check(events)
         if not len(events):
@@ -348,12 +352,8 @@ class FormatWriter:
         self.n_events += len(events)
         if self.fmt == "npz":
             self.buffer.append(np.asarray(events)[["t", "x", "y", "p"]].astype(EVENT_DTYPE))
-        elif self.fmt == "h5":
-            if self.started:
-                io.append_h5(self.tmp, events)
-            else:
-                io.write_h5(self.tmp, events, attrs={"width": self.width, "height": self.height})
-                self.started = True
+        elif self.h5 is not None:
+            self.h5.add(events)
         else:
             packet = np.empty(len(events), _faery_dtype(self.fmt))
             packet["t"], packet["x"], packet["y"] = t_us, events["x"], events["y"]
@@ -412,19 +412,21 @@ class FormatWriter:
             return self.n_events
         if self.fmt == "npz":
             io.write_npz(self.tmp, np.concatenate(self.buffer) if self.buffer else empty_events(), frame_idx)
-        elif self.fmt == "h5" and not self.started:
-            io.write_h5(self.tmp, empty_events(), frame_idx, attrs={"width": self.width, "height": self.height})
-        elif self.fmt == "h5" and frame_idx is not None:
-            io.append_h5(self.tmp, empty_events(), frame_idx)
+        elif self.h5 is not None:
+            self.h5.close(frame_idx)
         elif self.encoder is not None:
             self.encoder.__exit__(None, None, None)
             self.encoder = None
-        os.replace(self.tmp, self.path)
-        self.tmp = None
+        if self.h5 is None:
+            os.replace(self.tmp, self.path)
+        self.tmp = self.h5 = None
         return self.n_events
 
     def abort(self):
         """Drop the temporary file; `path` is left as it was."""
+        if self.h5 is not None:
+            self.h5.abort()
+            self.h5 = None
         if self.encoder is not None:
             try:
                 self.encoder.__exit__(None, None, None)
