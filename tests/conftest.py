@@ -20,6 +20,31 @@ def one_thread():
 
 
 @pytest.fixture(scope="session")
+def camera_recording():
+    """The real Prophesee EVT2 recording of ../shared/data/event_camera, decoded once (needs faery)."""
+    pytest.importorskip("faery")
+    from helpers import SHARED, need
+
+    from pedsnn.events import formats
+
+    return formats.read_events(need(SHARED / "event_camera" / "evt2_prophesee.raw"))
+
+
+@pytest.fixture(scope="session")
+def jaad_annotations(tmp_path_factory):
+    """The official JAAD annotations (../shared/data/jaad's tarball), unpacked once: a JAAD root
+    without videos."""
+    import tarfile
+
+    from helpers import SHARED, need
+
+    root = tmp_path_factory.mktemp("jaad")
+    with tarfile.open(need(SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz")) as tar:
+        tar.extractall(root, filter="data")
+    return root
+
+
+@pytest.fixture(scope="session")
 def ray_runtime():
     """One real local Ray runtime (2 CPUs) for every Ray test of the session."""
     ray = pytest.importorskip("ray")

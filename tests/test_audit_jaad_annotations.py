@@ -2,30 +2,16 @@
 
 import json
 import shutil
-import tarfile
 
 import pytest
-from helpers import SHARED, need
 
 from pedsnn.cli import main as cli
 from pedsnn.data.audit import audit_jaad_annotations
 
-TARBALL = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
-
-
-@pytest.fixture(scope="module")
-def jaad_root(tmp_path_factory):
-    need(TARBALL)
-    root = tmp_path_factory.mktemp("jaad")
-    with tarfile.open(TARBALL) as tar:
-        tar.extractall(root, filter="data")
-    return root
-
-
 @pytest.mark.slow  # parses 133 MB of XML and splits 19,894 clips three ways (~8 s idle)
-def test_clip_level_split_leaks_98_8_percent_and_video_level_splits_none(jaad_root, tmp_path, capsys):
+def test_clip_level_split_leaks_98_8_percent_and_video_level_splits_none(jaad_annotations, tmp_path, capsys):
     out = tmp_path / "audit.json"
-    assert cli(["audit", "--jaad-annotations", str(jaad_root), "--out", str(out)]) == 0
+    assert cli(["audit", "--jaad-annotations", str(jaad_annotations), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     r = json.loads(out.read_text())
     assert (r["videos"], r["clips"]) == (346, 19894)
@@ -39,12 +25,12 @@ def test_clip_level_split_leaks_98_8_percent_and_video_level_splits_none(jaad_ro
     assert "98.8%" in text and "official" in text
 
 
-def test_subset_of_videos_and_a_missing_folder(jaad_root, tmp_path, capsys):
+def test_subset_of_videos_and_a_missing_folder(jaad_annotations, tmp_path, capsys):
     small = tmp_path / "jaad"
     (small / "annotations").mkdir(parents=True)
     for i in range(1, 31):
-        shutil.copy(jaad_root / "annotations" / f"video_{i:04d}.xml", small / "annotations")
-    shutil.copytree(jaad_root / "split_ids", small / "split_ids")
+        shutil.copy(jaad_annotations / "annotations" / f"video_{i:04d}.xml", small / "annotations")
+    shutil.copytree(jaad_annotations / "split_ids", small / "split_ids")
     r = audit_jaad_annotations(small)
     assert r["videos"] == 30
     assert r["protocols"]["paper"]["audit"]["test_clips_sharing_frames_with_train"] > 0.9

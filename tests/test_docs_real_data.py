@@ -3,25 +3,19 @@ videos, with short synthetic clips whose frame counts match the annotations' fra
 
 import json
 import shutil
-import tarfile
 
 import cv2
 import numpy as np
 import pytest
-from helpers import SHARED, need
 
 from pedsnn.cli import main as cli
 
-TARBALL = SHARED / "jaad" / "JAAD_annotations_core_7712f55.tar.xz"
 VIDEOS = ("video_0002", "video_0003", "video_0008", "video_0009")
 
 
 @pytest.fixture(scope="module")
-def jaad_root(tmp_path_factory):
-    need(TARBALL)
-    full = tmp_path_factory.mktemp("full")
-    with tarfile.open(TARBALL) as tar:
-        tar.extractall(full, filter="data")
+def jaad_root(tmp_path_factory, jaad_annotations):
+    full = jaad_annotations
     from pedsnn.data.jaad import read_annotations
 
     root = tmp_path_factory.mktemp("JAAD")

@@ -2,23 +2,18 @@
 
 import numpy as np
 import pytest
+from helpers import SHARED
 
-from helpers import SHARED, need
 from pedsnn.errors import PedsnnError
 from pedsnn.events import EVENT_DTYPE, formats, io
 
 pytest.importorskip("faery")
 
-RAW = SHARED / "event_camera" / "evt2_prophesee.raw"
+RAW = SHARED / "event_camera" / "evt2_prophesee.raw"  # (decoded once for all tests: conftest's camera_recording)
 
 
-@pytest.fixture(scope="module")
-def recording():
-    return formats.read_events(need(RAW))
-
-
-def test_real_evt2_recording_decodes_as_its_readme_says(recording):
-    ev = recording
+def test_real_evt2_recording_decodes_as_its_readme_says(camera_recording):
+    ev = camera_recording
     assert formats.file_format(RAW) == "evt2"
     assert len(ev) == 521_252
     t_us = np.rint(ev["t"] * 1e6).astype(np.int64)
@@ -32,15 +27,15 @@ def test_real_evt2_recording_decodes_as_its_readme_says(recording):
     assert int(ev["x"].max()) == 639 and int(ev["y"].max()) == 479
 
 
-def test_iter_events_streams_fixed_chunks_equal_to_the_whole(recording):
+def test_iter_events_streams_fixed_chunks_equal_to_the_whole(camera_recording):
     chunks = list(formats.iter_events(RAW, chunk=100_000))
     assert [len(c) for c in chunks] == [100_000] * 5 + [21_252]
-    assert np.array_equal(np.concatenate(chunks), recording)
+    assert np.array_equal(np.concatenate(chunks), camera_recording)
 
 
 @pytest.mark.parametrize("fmt", formats.WRITE_FORMATS)
-def test_write_read_round_trip_is_exact_in_microseconds(tmp_path, recording, fmt):
-    ev = recording[::5]  # ~104k events: both polarities, many µs with several events
+def test_write_read_round_trip_is_exact_in_microseconds(tmp_path, camera_recording, fmt):
+    ev = camera_recording[::5]  # ~104k events: both polarities, many µs with several events
     path = tmp_path / f"ev{formats.FORMAT_SUFFIX[fmt]}"
     with formats.FormatWriter(path, fmt, 640, 480) as w:
         w.add(ev[:40_000])
@@ -67,8 +62,8 @@ def test_write_events_rounds_emulator_times_to_microseconds(tmp_path):
     assert np.rint(back["t"] * 1e6).tolist() == [100000, 200001, 300000]
 
 
-def test_writer_rejects_bad_events_and_leaves_no_file(tmp_path, recording):
-    ev = recording[:1000].copy()
+def test_writer_rejects_bad_events_and_leaves_no_file(tmp_path, camera_recording):
+    ev = camera_recording[:1000].copy()
     with pytest.raises(PedsnnError, match="goes back in time"):
         with formats.FormatWriter(tmp_path / "a.raw", "evt3", 640, 480) as w:
             w.add(ev[500:])
@@ -94,7 +89,7 @@ def test_event_outside_the_geometry_names_file_and_event(tmp_path):
         formats.sensor_size(tmp_path / "e.h5", (128, 96))
 
 
-def test_override_beats_the_plugin_guess_and_is_checked(recording):
+def test_override_beats_the_plugin_guess_and_is_checked(camera_recording):
     assert formats.sensor_size(RAW, (1280, 720)) == (1280, 720)
     with pytest.raises(PedsnnError, match=r"evt2_prophesee\.raw: event \d+ .*outside the 320x240 sensor"):
         formats.read_events(RAW, sensor_size=(320, 240))
@@ -109,7 +104,7 @@ def test_no_geometry_anywhere_falls_back_to_the_bounding_box_with_a_warning(tmp_
     assert formats.sensor_size(tmp_path / "e.npz", (32, 32)) == (32, 32)
 
 
-def test_prophesee_header_without_geometry_or_known_plugin(tmp_path, recording):
+def test_prophesee_header_without_geometry_or_known_plugin(tmp_path, camera_recording):
     """A header with an unknown plugin and no geometry line: override, else bounding box."""
     src = RAW.read_bytes()
     body = src[src.index(b"% evt 2.0\n") + len(b"% evt 2.0\n"):]
@@ -119,7 +114,7 @@ def test_prophesee_header_without_geometry_or_known_plugin(tmp_path, recording):
     assert formats.sensor_size(path, (640, 480)) == (640, 480)
     with pytest.warns(UserWarning, match="640x480"):
         assert formats.sensor_size(path) == (640, 480)
-    assert np.array_equal(formats.read_events(path, sensor_size=(640, 480)), recording)
+    assert np.array_equal(formats.read_events(path, sensor_size=(640, 480)), camera_recording)
 
 
 def test_user_csv_without_header(tmp_path):
