@@ -44,10 +44,12 @@ def test_convann_logits_are_the_mean_of_per_frame_logits(one_thread):
 
 
 def test_dense_macs_per_clip_by_hand():
-    per_frame = 64 * 64 * 16 * 9 + 32 * 32 * 32 * 16 * 9 + 16 * 16 * 64 * 32 * 9 + 4096 * 256 + 256 * 2
+    # a 3x3 padding-1 conv on H x W: each output's in-bounds taps summed = (3H - 2)(3W - 2) per channel pair
+    conv1 = 16 * 1 * 190 ** 2
+    per_frame = conv1 + 32 * 16 * 94 ** 2 + 64 * 32 * 46 ** 2 + 4096 * 256 + 256 * 2
     assert dense_macs_per_clip(ConvANN(), (9, 1, 64, 64)) == 9 * per_frame
     assert dense_macs_per_clip(ConvSNN(), (9, 1, 64, 64)) == 9 * per_frame  # as if every neuron spiked
-    assert dense_macs_per_clip(RGBCNN(), (9, 3, 64, 64)) == 9 * (per_frame + 2 * 64 * 64 * 16 * 9)
+    assert dense_macs_per_clip(RGBCNN(), (9, 3, 64, 64)) == 9 * (per_frame + 2 * conv1)
 
 
 @pytest.mark.parametrize("model, channels", [("convann", 1), ("rgbcnn", 3)])

@@ -15,7 +15,7 @@ from test_train_fixtures import write_dataset  # noqa: E402
 
 TINY = dict(epochs=1, batch_size=8, bootstrap=20, max_train_clips=16, backend="torch")
 T = 9
-CONV_MACS = 99_684_864  # ConvSNN / ConvANN dense MACs of a 9-frame clip
+CONV_MACS = 94_358_592  # ConvSNN / ConvANN dense MACs of a 9-frame clip (border-exact)
 
 
 def test_baselines_preset_conditions():
@@ -32,8 +32,12 @@ def test_baselines_preset_conditions():
 def test_dense_macs_count_every_weight_use_of_a_clip():
     layers = dense_macs_per_layer(ConvSNN(backend="torch"), (T, 1, 64, 64))
     assert sum(layers.values()) == CONV_MACS == dense_macs_per_clip(ConvSNN(backend="torch"), (T, 1, 64, 64))
-    # conv2 reads lif1's 16x32x32 spikes; each spike touches 9 x 32 weights: T x N x fanout
-    assert layers["conv2"] == T * (16 * 32 * 32) * (9 * 32)
+    # conv2 reads lif1's 16x32x32 spikes; a spike touches 32 x its in-bounds windows' count of weights
+    # (9 inside the map, 4 or 6 at the border): summed over the map, (3 * 32 - 2)^2 per channel pair
+    assert layers["conv2"] == T * 16 * 32 * 94 ** 2
+    from pedsnn.model.energy import dense_macs
+
+    assert layers["conv1"] == T * dense_macs("conv1", (1, 64, 64), 16)  # the same count as energy.py
     assert layers["fc1"] == T * 4096 * 256
 
 

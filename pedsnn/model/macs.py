@@ -5,11 +5,21 @@ themselves (pedsnn/model/energy.py).
 
 Counted with forward hooks on nn.Conv2d / nn.Linear during one forward of an all-zero clip (the
 Conv-SNN through its readable per-timestep loop, which calls the modules); BN, pooling, ReLU and
-LIF updates are not multiply-accumulates of a weight and are not counted.
+LIF updates are not multiply-accumulates of a weight and are not counted. Convolutions count only
+the products with real inputs, not with the zero padding (border-exact, as energy.py counts the
+Conv-SNN's first layer and the ANN side), so the two files' numbers can stand in one table.
 """
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+
+def _conv_macs(mod, x):
+    """Weight uses of conv `mod` on input x [N, C, H, W] that meet a real input (not padding)."""
+    taps = F.conv2d(torch.ones(1, 1, *x.shape[2:]), torch.ones(1, 1, *mod.kernel_size), stride=mod.stride,
+                    padding=mod.padding, dilation=mod.dilation)  # in-bounds taps of each output position
+    return int(taps.sum()) * x.shape[0] * (mod.in_channels // mod.groups) * mod.out_channels
 
 
 def dense_macs_per_layer(model, clip_shape):
@@ -19,8 +29,7 @@ def dense_macs_per_layer(model, clip_shape):
 
     def hook(mod, inputs, out):
         if isinstance(mod, nn.Conv2d):
-            k = mod.kernel_size[0] * mod.kernel_size[1] * mod.in_channels // mod.groups
-            total[names[mod]] += out.numel() * k
+            total[names[mod]] += _conv_macs(mod, inputs[0])
         else:
             total[names[mod]] += out.numel() * mod.in_features
 
