@@ -2,12 +2,13 @@
 
 The clip is vtest.avi upscaled to 1920x1080 (written once as mp4v into a temporary folder, as a
 JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one run:
-- "baseline": the synchronous pipeline as it was before (decode, resize, the emulator's NumPy path,
-  render by binning the events, PNG, then h5py's gzip-4 events without shuffle in the same thread),
+- "baseline": a synchronous pipeline with the same emulator (its C kernel: the emulator's own
+  speed-up is `pedsnn bench emulator`'s) and the rest as it was before: float frames, render by
+  binning the events, cv2's default PNG, h5py's gzip-4 events without shuffle in the same thread;
   timed per stage;
-- "pedsnn_stage_seconds": today's stages timed the same way, one after the other (uint8 frames, the
-  C kernel, frames rendered from the emulator's counts, the background writer, whose thread's CPU
-  time is the `events_h5` stage): where the time goes now;
+- "pedsnn_stage_seconds": today's stages timed the same way, one after the other (uint8 frames,
+  frames rendered from the emulator's counts, PNG without filter, the background writer, whose
+  thread's CPU time is the `events_h5` stage): where the time goes now;
 - "pedsnn": `pedsnn.convert.run_jobs` as `pedsnn convert` runs it (frames decoded ahead, events
   compressed by the background writer), with 1 and 2 worker processes (2 workers: 2 clips);
 - "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events,
@@ -104,7 +105,7 @@ def baseline_sequence(clip, out_dir, seed=0, now=False):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = dict.fromkeys(("decode", "resize", "emulate", "render", "png", "events_h5"), 0.0)
-    emu = EventEmulator(W, H, seed=seed, kernel="c" if now else "numpy")
+    emu = EventEmulator(W, H, seed=seed, kernel="c")
     writer = EventFileWriter(out_dir / "events.h5") if now else SyncWriter(out_dir / "events.h5")
     cpu0, main0 = time.process_time(), time.thread_time()
     src = open_source(clip)

@@ -165,37 +165,51 @@ def draw_normal_f32(rng, shape, out=None, kernel="auto"):
     return z.reshape(shape)
 
 
-def _box_muller_numpy(bits, n, z):
-    """csrc/emulate.c's normal_from_bits, operation for operation."""
-    c = _BOX_MULLER
+def _box_muller_numpy(bits, n, z, chunk=16384):
+    """csrc/emulate.c's normal_from_bits, operation for operation, in chunks of pairs that stay in
+    the CPU cache (whole-frame temporaries made it 5x slower)."""
     m = len(bits)
-    k1 = (bits & 0xFFFFFFFF).astype(np.uint32) >> np.uint32(8)
-    k2 = (bits >> np.uint64(32)).astype(np.uint32) >> np.uint32(8)
+    for lo in range(0, m, chunk):
+        hi = min(lo + chunk, m)
+        zs, zc = _box_muller_pairs(bits[lo:hi])
+        z[lo:hi] = zs
+        z[m + lo: m + min(hi, n - m)] = zc[: max(0, min(hi, n - m) - lo)]
+
+
+def _box_muller_pairs(bits):
+    """(r sin, r cos) of each word (selects and sign flips as bit operations, which give exactly
+    the C ternaries' results)."""
+    c, u32 = _BOX_MULLER, np.uint32
+    words = bits.astype("<u8").view(np.uint32)  # low, high 32 bits of each word
+    k1, k2 = words[0::2] >> u32(8), words[1::2] >> u32(8)
     u = _F32(1) - k1.astype(np.float32) * _F32(2.0 ** -24)
-    b = u.view(np.uint32)
-    e = (b >> np.uint32(23)).astype(np.int32) - 127
-    mm = ((b & np.uint32(0x7FFFFF)) | np.uint32(0x3F800000)).view(np.float32)
-    big = mm > c[19]
-    mm = np.where(big, mm * _F32(0.5), mm)
-    e = e + big
+    b = u.view(u32)
+    mb = (b & u32(0x7FFFFF)) | u32(0x3F800000)
+    big = mb.view(np.float32) > c[19]
+    mb -= big.astype(u32) << u32(23)  # mm * 0.5 where big: exact, mm is in [1, 2)
+    mm = mb.view(np.float32)
+    e = (b >> u32(23)).astype(np.int32) - 127 + big
     s = (mm - _F32(1)) / (mm + _F32(1))
     s2 = s * s
-    p = np.full(m, c[0], np.float32)
+    p = np.full(len(bits), c[0], np.float32)
     for j in range(1, 5):
-        p = p * s2 + c[j]
+        p *= s2
+        p += c[j]
     r = np.sqrt(_F32(-2) * (e.astype(np.float32) * c[18] + (_F32(2) * s) * p))
-    phi = (k2 & np.uint32(0x3FFFFF)).astype(np.float32) * c[20]
+    phi = (k2 & u32(0x3FFFFF)).astype(np.float32) * c[20]
     x2 = phi * phi
-    sp, cp = np.full(m, c[5], np.float32), np.full(m, c[11], np.float32)
-    for j in range(6, 11):
-        sp = sp * x2 + c[j]
-    for j in range(12, 18):
-        cp = cp * x2 + c[j]
-    S, C = (sp * x2 + _F32(1)) * phi, cp * x2 + _F32(1)
-    odd, neg_s, neg_c = (k2 >> np.uint32(22)) & 1 == 1, (k2 >> np.uint32(22)) & 2 == 2, ((k2 >> np.uint32(22)) + 1) & 2 == 2
-    sa, ca = np.where(odd, C, S), np.where(odd, S, C)
-    z[:m] = r * np.where(neg_s, -sa, sa)
-    z[m:] = (r * np.where(neg_c, -ca, ca))[: n - m]
+    sp, cp = np.full(len(bits), c[5], np.float32), np.full(len(bits), c[11], np.float32)
+    for poly, js in ((sp, range(6, 11)), (cp, range(12, 18))):
+        for j in js:
+            poly *= x2
+            poly += c[j]
+    S, C = ((sp * x2 + _F32(1)) * phi).view(u32), (cp * x2 + _F32(1)).view(u32)
+    q = k2 >> u32(22)
+    swap = np.negative(q & u32(1))  # all ones where the quadrant is odd
+    sa, ca = S ^ ((S ^ C) & swap), C ^ ((C ^ S) & swap)
+    sa ^= (q & u32(2)) << u32(30)  # negate (flip the sign bit) in quadrants 2, 3 ...
+    ca ^= ((q + u32(1)) & u32(2)) << u32(30)  # ... and cos in quadrants 1, 2
+    return r * sa.view(np.float32), r * ca.view(np.float32)
 
 
 def draw_uniform_f32(rng, shape):
