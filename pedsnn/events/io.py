@@ -219,9 +219,10 @@ def read_npz(path, with_frame_idx=False):
 # "gzip": HDF5's shuffle filter, then deflate by libdeflate at level 4, whose output is a plain
 # zlib stream, so HDF5's own gzip filter reads it and plain h5py opens the file. Measured on
 # converted vtest.avi events (`pedsnn bench convert`, "h5_codecs", benchmarks/cpu-2core-convert.json):
-# this writer 0.11 CPU s per million events for 6.5 % of the raw bytes, HDF5's own gzip-1 + shuffle
-# 0.12 s for 9.0 %, h5py's default gzip-4 0.17 s for 10.2 %. "blosc": Blosc LZ4 with byte shuffle,
-# 0.06 s but 19 % of the raw bytes, and readers need `import hdf5plugin` before h5py decodes it.
+# this writer 0.12 CPU s per million events (all of it: layout, checks, deflate, HDF5) for 6.5 % of
+# the raw bytes, HDF5's own gzip-1 + shuffle filter 0.10 s for 9.0 %, h5py's default gzip-4 0.16 s
+# for 10.2 %. "blosc": Blosc LZ4 with byte shuffle, 0.05 s but 19 % of the raw bytes, and readers
+# need `import hdf5plugin` before h5py decodes it.
 EVENT_CODECS = ("gzip", "blosc")
 GZIP_LEVEL = 4
 CHUNK_ROWS = 16384
