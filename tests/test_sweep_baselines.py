@@ -63,7 +63,7 @@ def test_baselines_sweep_puts_operations_beside_accuracy(ray_runtime, tmp_path):
     ann, rgb, lr, snn = ops["convann"], ops["rgbcnn"], ops["events-logreg"], ops["convsnn"]
     assert ann["macs_per_clip"] == snn["macs_per_clip"] == CONV_MACS and ann["synops_per_clip"] is None
     assert ann["ops_per_clip"]["mean"] == CONV_MACS and ann["params"] == snn["params"] == 1_073_266
-    assert rgb["input"] == "rgb" and rgb["macs_per_clip"] == CONV_MACS + T * 64 * 64 * 16 * 9 * 2
+    assert rgb["input"] == "rgb" and rgb["macs_per_clip"] == CONV_MACS + T * 16 * 190 ** 2 * 2
     assert lr["macs_per_clip"] == 2 * T + 8 and lr["params"] == 2 * T + 9
     # SynOps per seed: what the trial's spikes triggered (its metrics.json energy block)
     for s in (1, 2):
