@@ -374,10 +374,13 @@ class EventEmulator:
         self.t_previous = None
         self.frame_counter = 0
         self._timestamp_mem = None
-        # the C kernel keeps lp and base in float64, which is every case but v2e's cutoff 0
-        self._lib = _kernel.load() if kernel != "numpy" and self._dtype == np.float64 else None
+        # the C kernel keeps lp and base in float64, which is every case but v2e's cutoff 0, and
+        # indexes pixels with int32
+        fits = self._dtype == np.float64 and self.width * self.height < 2**31
+        self._lib = _kernel.load() if kernel != "numpy" and fits else None
         if kernel == "c" and self._lib is None:
-            why = _kernel.build_error() or "it needs float64 state (not the v2e model with cutoff_hz 0)"
+            why = _kernel.build_error() or ("it needs float64 state (not the v2e model with cutoff_hz 0) and "
+                                            "fewer than 2^31 pixels")
             raise PedsnnError(f"EventEmulator: kernel 'c' is not available: {why}")
         self.kernel = "c" if self._lib is not None else "numpy"
         if self._lib is not None:

@@ -1,8 +1,10 @@
-/* The emulator's per-pixel frame step and event building in one pass each (pedsnn/events/kernel.py).
+/* The emulator's C kernel (pedsnn/events/kernel.py): the per-pixel frame step, the events, the
+   leak's normal draws and the event file's chunks, one pass each.
 
-   The arithmetic is EventEmulator's NumPy path, operation for operation and in the same precision
-   (float32 leak products, float64 low-pass, diff and division), compiled without FMA contraction
-   (-ffp-contract=off), so both paths give the same bits; tests compare them event for event. */
+   The arithmetic is the NumPy path's, operation for operation and in the same precision (float32
+   leak products, float64 low-pass, diff and division), compiled without FMA contraction
+   (-ffp-contract=off), so both paths give the same bits; tests compare them event for event.
+   Pixel indices are int32: EventEmulator uses this kernel for frames under 2^31 pixels. */
 
 #include <math.h>
 #include <stdint.h>
@@ -31,13 +33,14 @@ static inline int32_t floor_div_exact(double a, double b) {
 }
 
 /* One frame: lp = a[I] lp + b[I]; base -= Δt (rate_pix (1 - jitter z)) θ_on (z: the frame's N(0,1)
-   draws, NULL when the leak is off); diff = lp - base;
-   the pixels with n_on >= 1 and n_off >= 1, ascending, with their counts. update_base: add the
-   counts' thresholds to base here (0 when a refractory filter may drop some: the caller does it).
+   draws, NULL when the leak is off); diff = lp - base; the pixels with n_on >= 1 and n_off >= 1,
+   ascending, with their counts. update_base: add the counts' thresholds to base here (0 when a
+   refractory filter may drop some: the caller does it).
    stats = {pixels on, pixels off, largest count, events}. */
 void frame_step(int64_t n, const uint8_t *frame, const double *a_lut, const double *b_lut, double *lp,
-                double *base, const float *z, const float *rate, float jitter, float dt, const float *pos, const float *neg, int update_base,
-                int32_t *idx_on, int32_t *cnt_on, int32_t *idx_off, int32_t *cnt_off, int64_t *stats) {
+                double *base, const float *z, const float *rate, float jitter, float dt, const float *pos,
+                const float *neg, int update_base, int32_t *idx_on, int32_t *cnt_on, int32_t *idx_off,
+                int32_t *cnt_off, int64_t *stats) {
     int64_t n_on = 0, n_off = 0, total = 0;
     int32_t most = 0;
     for (int64_t i = 0; i < n; i++) {
@@ -77,14 +80,6 @@ void frame_step(int64_t n, const uint8_t *frame, const double *a_lut, const doub
     stats[1] = n_off;
     stats[2] = most;
     stats[3] = total;
-}
-
-/* base += count θ for ON pixels (sign 1) or -= for OFF (sign -1), after a refractory filter */
-void add_counts(double *base, const int32_t *idx, const int32_t *cnt, int64_t m, const float *th, int sign) {
-    for (int64_t k = 0; k < m; k++) {
-        double d = (double)((float)cnt[k] * th[idx[k]]);
-        base[idx[k]] = sign > 0 ? base[idx[k]] + d : base[idx[k]] - d;
-    }
 }
 
 /* Events into `out` (EVENT_DTYPE records: t f8 at 0, x u2 at 8, y u2 at 10, p i1 at 12; 13 bytes):
