@@ -10,8 +10,7 @@ import pytest
 from helpers import SHARED, need, need_emulator_kernel
 
 from pedsnn.errors import PedsnnError
-from pedsnn.events import EventEmulator, preprocess
-from pedsnn.events import emulate
+from pedsnn.events import EventEmulator, emulate, preprocess
 from pedsnn.events.emulate import draw_normal_f32
 
 CONFIGS = [{}, {"shot_noise_rate_hz": 5.0}, {"refractory_period_s": 0.01},
@@ -110,6 +109,12 @@ def test_c_box_muller_is_numpys_bit_for_bit_and_float64_exact_to_1e6(kernel, n):
 def test_unknown_kernel_is_refused():
     with pytest.raises(PedsnnError, match="kernel must be one of auto, c, numpy"):
         EventEmulator(8, 4, kernel="gpu")
+
+
+def test_v2e_without_low_pass_keeps_float32_state_on_the_numpy_path():
+    assert EventEmulator(8, 4, cutoff_hz=0.0).kernel == "numpy"  # auto: no error
+    with pytest.raises(PedsnnError, match="kernel 'c' is not available: it needs float64 state"):
+        EventEmulator(8, 4, cutoff_hz=0.0, kernel="c")
 
 
 def test_without_a_compiler_auto_falls_back_to_numpy_and_c_is_refused(tmp_path):
