@@ -3,8 +3,9 @@ folder per kernel source, under a lock.
 
 `build_dir(sources, flags, tag)`: `$PEDSNN_KERNEL_CACHE` (default ~/.cache/pedsnn/kernels) /
 `<sha>`, the hash of the sources, their paths, the compiler flags and `tag` (the torch version for
-torch extensions, the compiler for plain C), so a changed source never loads an old one. Per checkout: torch's build.ninja names the source paths,
-so two checkouts sharing one folder would rebuild in turn (ninja sees other paths each time).
+torch extensions, the compiler for plain C), so a changed source never loads an old one. Per
+checkout: torch's build.ninja names the source paths, so two checkouts sharing one folder would
+rebuild in turn (ninja sees other paths each time).
 
 `build_lock(folder)`: our fcntl lock (pedsnn.locks) around torch's build. torch's own lock is a
 plain file that a killed build leaves behind, after which every later build waits forever; while

@@ -345,7 +345,6 @@ class FormatWriter:
         return False
 
     def add(self, events):
-
         t_us = self._check(events)
         if not len(events):
             return
