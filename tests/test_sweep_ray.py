@@ -134,9 +134,10 @@ def test_paired_statistics_match_scipy():
 
 def test_ablation_preset_conditions():
     sw = sweep_mod.preset_sweep("/tmp/x", "ablation")
-    assert sw["baseline"] == "paper" and sw["seeds"] == [42, 43, 44, 45, 46] and len(sw["conditions"]) == 6
+    assert sw["baseline"] == "paper" and sw["seeds"] == [42, 43, 44, 45, 46] and len(sw["conditions"]) == 7
     cfgs = {c: sweep_mod.trial_config(sw, c, 42, 1) for c in sw["conditions"]}
     assert cfgs["paper"].augment_mode == "clip" and cfgs["frame-aug"].augment_mode == "frame"
     assert not cfgs["no-aug"].augment and not cfgs["no-oversample"].oversample_jaad
     assert not cfgs["no-class-weights"].class_weights and cfgs["paper-protocol"].protocol == "paper"
+    assert cfgs["pad-neutral"].pad_mode == "neutral" and cfgs["paper"].pad_mode == "zero"
     assert all(c.protocol == "grouped" for n, c in cfgs.items() if n != "paper-protocol")

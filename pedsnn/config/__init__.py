@@ -72,6 +72,7 @@ class Config:
     backend: str = "auto"  # auto | reference | torch | cpp (model/backend.py; identical results)
     pool: str = "max"  # max (the paper's) | avg (exportable to NIR, which has no max pooling)
     conv_bias: bool = True  # false: convsnn's conv blocks without BN, so exported convs have no bias (Lava-dl)
+    pad_mode: str = "zero"  # zero (the paper's) | neutral (conv1 reads frame - 127/255: its padding is "no event")
     # optimisation
     epochs: int = 15
     batch_size: int = 32
@@ -98,14 +99,14 @@ class Config:
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
            "jaad_task": ("recognition", "anticipation"), "jaad_pedestrians": ("beh", "all"),
            "model": ("convsnn", "convann", "rgbcnn", "events-logreg", "events-map-logreg"), "input": ("dvs", "rgb"),
-           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "loss_norm": ("weights", "batch"),
+           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "pad_mode": ("zero", "neutral"), "loss_norm": ("weights", "batch"),
            "augment_mode": ("clip", "frame"), "task": ("recognition", "intent"), "input_crop": ("whole", "pedestrian")}
 # Which stage reads which key: each command offers as overrides only the keys it uses
 # (pedsnn.cli.overrides). Every Config field is in exactly one group.
 DATA_KEYS = (*DOMAINS, "cache_dir", "T", "stride", "task", "intent_horizon", "input_crop", "crop_context",
              "jaad_task", "jaad_annotations", "jaad_pedestrians", "anticipation_obs", "anticipation_tte",
              "anticipation_overlap", "protocol", "jaad_split", "jaad_split_ids", "split", "test_data", "seed")
-MODEL_KEYS = ("model", "input", "tau", "v_th", "v_leak", "surrogate_scale", "pool", "conv_bias")  # fixed by a checkpoint
+MODEL_KEYS = ("model", "input", "tau", "v_th", "v_leak", "surrogate_scale", "pool", "conv_bias", "pad_mode")  # fixed by a checkpoint
 TRAIN_KEYS = ("oversample_jaad", "augment", "augment_mode", "flip_p", "brightness", "crop", "epochs", "batch_size",
               "lr", "betas", "eps", "weight_decay", "grad_clip", "class_weights", "loss_norm", "plateau_factor",
               "plateau_patience", "early_stop_patience", "early_stop_delta", "max_train_clips")
@@ -160,6 +161,9 @@ def validate(cfg: Config) -> Config:
     if not cfg.conv_bias and cfg.model != "convsnn":
         raise PedsnnError(f"config key 'conv_bias': false is a convsnn option, model {cfg.model} has BN in its conv "
                           "blocks; drop --conv-bias or use --model convsnn")
+    if cfg.pad_mode != "zero" and cfg.model not in ("convsnn", "convann"):
+        raise PedsnnError(f"config key 'pad_mode': {cfg.pad_mode} is an option of the DVS networks convsnn and convann, "
+                          f"not of {cfg.model}; drop --pad-mode")
     if cfg.pool != "max" and cfg.model != "convsnn":
         raise PedsnnError(f"config key 'pool': {cfg.pool} pooling is a convsnn option, model {cfg.model} max-pools; "
                           "drop --pool or use --model convsnn")
@@ -376,6 +380,9 @@ HELP = {
     "pool": "convsnn's 2x2 pooling: max (the paper's) or avg (exportable to NIR; runs the torch backend)",
     "conv_bias": "convsnn's conv blocks with BN (true, the paper's) or without (false: the exported convs have "
                  "no bias, as Lava-dl / Loihi 2 asks; trains on the torch path)",
+    "pad_mode": "what the first conv's zero padding means: zero (the paper's; beside 127/255 grey it is an OFF "
+                "edge all round the frame) or neutral (conv1 reads frame - 127/255, so the padding is 'no event'; "
+                "docs/model.md#padding)",
     "epochs": "maximum epochs", "batch_size": "clips per batch", "lr": "AdamW learning rate",
     "betas": "AdamW betas [b1, b2]", "eps": "AdamW epsilon", "weight_decay": "AdamW weight decay",
     "grad_clip": "gradient-norm clip", "class_weights": "weight the loss by w_c = N / (2 N_c)",

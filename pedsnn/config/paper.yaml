@@ -33,6 +33,7 @@ surrogate_scale: 0.3
 backend: auto
 pool: max
 conv_bias: true
+pad_mode: zero  # zero (the paper's) | neutral (conv1 reads frame - 127/255)
 epochs: 15
 batch_size: 32
 lr: 0.005

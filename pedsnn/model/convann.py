@@ -26,19 +26,19 @@ class ConvANN(PaperLayers):
 
     backend = "torch"  # what metrics.json records: plain torch layers, no C++ kernels
 
-    def __init__(self, in_channels=1):
-        super().__init__(in_channels)  # ConvSNN's layers and initialisation: they differ in the neuron only
+    def __init__(self, in_channels=1, pad_mode="zero"):
+        super().__init__(in_channels, pad_mode)  # ConvSNN's layers and initialisation: they differ in the neuron only
         self.in_channels = int(in_channels)
 
     @classmethod
     def from_config(cls, cfg):
-        return cls(in_channels=3 if cfg.input == "rgb" else 1)
+        return cls(in_channels=3 if cfg.input == "rgb" else 1, pad_mode=cfg.pad_mode)
 
     def forward(self, x):
         check_input(x, self.in_channels, type(self).__name__)
         B, T = x.shape[:2]
         # channels-last: oneDNN's CPU convolutions and BN are faster on it; same maths
-        s = x.reshape(B * T, *x.shape[2:]).contiguous(memory_format=torch.channels_last)
+        s = self.centre(x).reshape(B * T, *x.shape[2:]).contiguous(memory_format=torch.channels_last)
         for conv, bn in self.blocks():
             s = F.relu(F.max_pool2d(bn(conv(s)), 2))
         s = F.relu(self.bn_fc(self.fc1(s.flatten(1))))

@@ -9,6 +9,11 @@ Logits = mean over t of the output layer; 1,073,266 trainable parameters. `pool=
 key `pool`) pools by 2x2 average instead, which NIR can express (export.py); the C++ kernels do
 max pooling only, so such a model runs the torch backend (backend.py).
 
+Padding (docs/model.md#padding): the convs zero-pad, and beside a frame's 127/255 no-event grey a
+zero is an OFF edge all round it, so lif1's border ring fires without any event. `pad_mode="neutral"`
+(config key `pad_mode`) feeds conv1 frame - 127/255 instead (`centre`): a no-event pixel is then 0,
+the padding's own value, in every path (reference, training, eval, C++ kernels, streaming, export).
+
 Max-pooling ties (docs/model.md#ties): a window's pooled gradient goes to the first position, in
 row-major order, holding its maximum, in every path (torch's max_pool2d, which the reference and
 the torch path use, picks that one; the C++ backward selects it explicitly). DVS frames have three
@@ -37,6 +42,7 @@ other in float64: outputs, gradients and BN running statistics):
     `StreamingPredictor` (stream.py) reuses exactly this code.
 """
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -52,6 +58,9 @@ POOLS = ("max", "avg")
 CHANNELS = (1, 16, 32, 64)
 LAYERS = ("lif1", "lif2", "lif3", "lif_fc")
 CL = torch.channels_last
+PAD_MODES = ("zero", "neutral")
+# a no-event pixel of frame / 255 exactly as the datasets compute it (float32), so centring makes it 0
+NEUTRAL = float(np.float32(127) / np.float32(255))
 
 
 class PaperLayers(nn.Module):
@@ -66,8 +75,11 @@ class PaperLayers(nn.Module):
 
     FIRST_CONV = nn.Conv2d  # the first layer's conv module
 
-    def __init__(self, in_channels=1):
+    def __init__(self, in_channels=1, pad_mode="zero"):
         super().__init__()
+        if pad_mode not in PAD_MODES:
+            raise ValueError(f"pad_mode must be one of {', '.join(PAD_MODES)}, got {pad_mode!r}")
+        self.pad_mode = pad_mode
         c = (int(in_channels), *CHANNELS[1:])
         self.conv1 = self.FIRST_CONV(c[0], c[1], 3, padding=1, bias=False)
         self.bn1 = nn.BatchNorm2d(c[1])
@@ -91,6 +103,10 @@ class PaperLayers(nn.Module):
 
     def blocks(self):
         return ((self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3))
+
+    def centre(self, x):
+        """What conv1 reads: the frames as given (pad_mode zero) or frame - 127/255 (neutral)."""
+        return x if self.pad_mode == "zero" else x - NEUTRAL
 
 
 class NoBN(nn.BatchNorm2d):
@@ -118,10 +134,11 @@ class ConvSNN(PaperLayers):
 
     FIRST_CONV = InputConv2d  # conv1 computed the same way in every path (input_conv.py, ties)
 
-    def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu", pool="max", conv_bias=True):
+    def __init__(self, lif: LIFParams = PAPER, backend="auto", device="cpu", pool="max", conv_bias=True,
+                 pad_mode="zero"):
         if pool not in POOLS:
             raise ValueError(f"ConvSNN pool must be one of {', '.join(POOLS)}, got {pool!r}")
-        super().__init__(CHANNELS[0])
+        super().__init__(CHANNELS[0], pad_mode)
         self.pool = pool  # max: the paper's; avg: exportable to NIR (docs/model.md)
         self.conv_bias = bool(conv_bias)
         if not self.conv_bias:
@@ -132,8 +149,8 @@ class ConvSNN(PaperLayers):
     @classmethod
     def from_config(cls, cfg):
         """From a pedsnn.config.Config (fields tau, v_th, v_leak, surrogate_scale, backend, device,
-        pool, conv_bias)."""
-        return cls(LIFParams.from_config(cfg), cfg.backend, cfg.device, cfg.pool, cfg.conv_bias)
+        pool, conv_bias, pad_mode)."""
+        return cls(LIFParams.from_config(cfg), cfg.backend, cfg.device, cfg.pool, cfg.conv_bias, cfg.pad_mode)
 
     @property
     def backend(self):
@@ -161,6 +178,7 @@ class ConvSNN(PaperLayers):
         B, T = x.shape[:2]
         v = [None] * 4  # membrane potentials, v = 0 at the start of every clip
         out = 0
+        x = self.centre(x)
         for t in range(T):
             s = x[:, t]
             for k, (conv, bn) in enumerate(self.blocks()):
@@ -185,7 +203,7 @@ class ConvSNN(PaperLayers):
         if backends.kernels_apply(self.backend, x) and x.shape[0] > 1 and all(bn.training for bn in bns):
             return self._forward_train_cpp(x, spikes, update_stats)
         B, T = x.shape[:2]
-        frames = [f.contiguous(memory_format=CL) for f in x.unbind(1)]  # T x [B, 1, 64, 64]
+        frames = [f.contiguous(memory_format=CL) for f in self.centre(x).unbind(1)]  # T x [B, 1, 64, 64]
         for k, (conv, bn) in enumerate(self.blocks()):
             v, out = None, []
             for t in range(T):
@@ -210,7 +228,7 @@ class ConvSNN(PaperLayers):
         # the clip as channels-last frames: with one input channel the conv only picks its fast
         # channels-last kernel (forward and weight gradient) from these strides
         s = torch.empty((T * B, 1, 64, 64), dtype=x.dtype, memory_format=CL)
-        s.copy_(x.transpose(0, 1).reshape(T * B, 1, 64, 64))
+        s.copy_(self.centre(x).transpose(0, 1).reshape(T * B, 1, 64, 64))
         for k, (conv, bn) in enumerate(self.blocks()):
             s = self._lif_layer(s, T, conv.weight, bn, 2, update_stats)
             _record(spikes, LAYERS[k], s.split(B))
@@ -258,6 +276,7 @@ class ConvSNN(PaperLayers):
         """Input currents of the first LIF layer for independent frames [N, 1, 64, 64] (eval mode):
         pool2d(bn1(conv1(frame))) -> [N, 16, 32, 32]."""
         params = params or self.eval_params()
+        frames = self.centre(frames)
         if self._inference(frames) and self.conv1.out_channels == cpp.extension().conv1_channels():
             return cpp.extension().conv1_pool_eval(frames.contiguous(), *params["conv1"])
         with torch.autocast(frames.device.type, enabled=False):  # as InputConv: the input stays exact

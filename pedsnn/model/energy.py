@@ -16,7 +16,8 @@ MACs and ACs are different operations and are never added; only their energies (
 are. conv1 reads frames, not spikes, under two conventions: as given (frame / 255: a no-event
 pixel is 127/255, not zero, so conv1 is in effect dense) and event-driven on the zero-centred
 input (frame - 127/255: only pixels with events are non-zero; the constant part becomes a fixed
-per-position bias map, free at run time; `conv1_event_driven`).
+per-position bias map, free at run time; `conv1_event_driven`). A `pad_mode: neutral` model reads
+the centred frame itself, so there the two conventions give one count.
 
 Energy = effective MACs x pJ per MAC + effective ACs x pJ per AC, for three sets of constants
 (CONSTANTS, all 45 nm CMOS, Horowitz, ISSCC 2014): 32-bit float, 8-bit integer weights with a
@@ -24,7 +25,7 @@ Energy = effective MACs x pJ per MAC + effective ACs x pJ per AC, for three sets
 Not counted on either side: membrane updates, BN (folded), pooling, activations, spike routing,
 and (but for the third set) memory traffic. An estimate, never a measurement.
 
-The block also reports what the zero padding of a 0.5-grey input costs: the border ring of each
+The block also reports what the zero padding of a 127/255-grey input costs (pad_mode zero): the border ring of each
 map a layer reads (its rate against the inside, its share of the layer's operations) and the
 operations of a clip with no events at all (`no_event_clip`).
 """
@@ -33,12 +34,12 @@ import numpy as np
 import torch
 
 from . import macs
+from .convsnn import NEUTRAL  # a no-event pixel of frame / 255
 
 LAYERS = ("conv1", "conv2", "conv3", "fc1", "fc_out")
 SPIKE_SOURCES = {"conv2": "lif1", "conv3": "lif2", "fc1": "lif3", "fc_out": "lif_fc"}  # SNN: who feeds whom
 ANN_SOURCES = {"conv2": "relu1", "conv3": "relu2", "fc1": "relu3", "fc_out": "relu_fc"}
 MAPS = {"conv2": (16, 32, 32), "conv3": (32, 16, 16), "fc1": (64, 8, 8)}  # the map each layer reads (C, H, W)
-NEUTRAL = np.float32(127) / np.float32(255)  # a no-event pixel of a frame / 255, as ClipDataset computes it
 CHUNK = 32  # clips per forward: the ANN's hooked inputs stay small
 
 CONSTANTS = {
@@ -73,6 +74,8 @@ class _Tally:
     def __init__(self, model):
         self.mods = {n: getattr(model, n) for n in LAYERS}
         self.grey = model.conv1.in_channels == 1
+        # conv1's no-event input value: 127/255, or 0 in a model that centres its frames (pad_mode neutral)
+        self.neutral = 0.0 if getattr(model, "pad_mode", "zero") == "neutral" else NEUTRAL
         keys = ("ops", "nonzero", "numel", "ring_ops", "ring_nonzero", "ring_numel")
         self.s = {n: dict.fromkeys(keys, 0.0) for n in LAYERS}
         self.conv1_event_ops = 0.0
@@ -93,7 +96,7 @@ class _Tally:
             s["ring_nonzero"] += float(ring.sum(dtype=torch.float64))
             s["ring_numel"] += len(a) * c * (2 * h + 2 * w - 4)
         if name == "conv1" and self.grey:  # event-driven convention: the zero-centred frame
-            events = x != torch.as_tensor(NEUTRAL, dtype=x.dtype, device=x.device)
+            events = x != torch.as_tensor(self.neutral, dtype=x.dtype, device=x.device)
             self.conv1_event_ops += macs.effective_ops(mod, events)
             self.conv1_events += float(events.sum(dtype=torch.float64))
 
@@ -114,7 +117,7 @@ def tally(model, x):
             for chunk in x.split(CHUNK):
                 spikes = {}
                 model.forward_fast(chunk, spikes=spikes, update_stats=False)
-                t.add("conv1", chunk.reshape(-1, *chunk.shape[2:]))
+                t.add("conv1", model.centre(chunk).reshape(-1, *chunk.shape[2:]))  # what conv1 reads
                 for name, src in SPIKE_SOURCES.items():
                     for s in spikes[src]:
                         t.add(name, s)
@@ -172,6 +175,7 @@ def block(model, x):
     layers = _layers(model, t, n, T)
     totals = _totals(layers)
     doc = {"estimate": True, "note": NOTE, "model": "convsnn" if _is_snn(model) else type(model).__name__.lower(),
+           "pad_mode": getattr(model, "pad_mode", "zero"),
            "n_clips": int(n), "T": int(T), "layers": layers, "totals": totals}
     event = None
     if t.grey:
@@ -196,7 +200,7 @@ def no_event_clip(model, T, test_totals=None):
     """Operations of one clip of T frames without a single event (every pixel 127/255), and their
     share of the test clips' mean (`test_totals`)."""
     param = next(model.parameters())
-    x = torch.full((1, T, 1, 64, 64), float(NEUTRAL), dtype=param.dtype, device=param.device)
+    x = torch.full((1, T, 1, 64, 64), NEUTRAL, dtype=param.dtype, device=param.device)
     t = tally(model, x)
     layers = _layers(model, t, 1, T)
     tot = _totals(layers)
@@ -274,8 +278,8 @@ def block_md(e):
                       f"{big(e['layers']['conv1']['effective_macs'])}."]
     b = e.get("border") or {}
     if b:
-        lines += ["", "Border ring (outermost row and column of each map; the convolutions zero-pad a 0.5-grey "
-                      "input): " + "; ".join(f"{r['reads']}: {r['ring_rate']:.3f} on the ring, {r['inner_rate']:.3f} "
+        lines += ["", "Border ring (outermost row and column of each map; pad_mode "
+                      f"{e.get('pad_mode', 'zero')}): " + "; ".join(f"{r['reads']}: {r['ring_rate']:.3f} on the ring, {r['inner_rate']:.3f} "
                                              f"inside, {100 * (r['ring_share_of_ops'] or 0):.0f} % of {n}'s operations"
                                              for n, r in b.items()) + "."]
     ne = e.get("no_event_clip")

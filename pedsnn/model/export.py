@@ -23,6 +23,10 @@ timestep dt, with tau_nir = tau * dt, r = 1, v_reset = v_leak, the forward-Euler
 v <- v + (dt / tau_nir) (v_leak - v + I) = v + (-(v - v_leak) + I) / tau: pedsnn's update exactly.
 The one difference: NIR fires on v > v_th, pedsnn on v >= v_th, so a membrane exactly at the
 threshold spikes in pedsnn and not in NIR runtimes (a float tie; the tests keep clear of ties).
+
+A `pad_mode: neutral` model reads frame / 255 - 127/255 in its first conv: the ONNX graphs take
+frame / 255 and subtract inside; a NIR graph has no node for it, so its input is the centred frame
+(metadata "input").
 """
 
 import json
@@ -39,6 +43,7 @@ from torch import nn
 from .. import __version__
 from ..errors import PedsnnError, require
 from ..infra.atomic import atomic_path
+from .convsnn import NEUTRAL
 
 DT = 1e-4  # NIR timestep (seconds) the LIF time constants are given for
 FORMATS = ("onnx", "nir")
@@ -66,6 +71,7 @@ class EvalStep(nn.Module):
             self.register_buffer(f"{name}_b", b)
         self.tau, self.v_th, self.v_leak = model.lif.tau, model.lif.v_th, model.lif.v_leak
         self.pool = model.pool
+        self.offset = NEUTRAL if model.pad_mode == "neutral" else 0.0
 
     def lif(self, v, i):
         # lif.lif_step's update, written with plain ops
@@ -75,7 +81,7 @@ class EvalStep(nn.Module):
 
     def forward(self, frame, v1, v2, v3, v4):
         pool = F.max_pool2d if self.pool == "max" else F.avg_pool2d
-        s, vs = frame, []
+        s, vs = frame - self.offset if self.offset else frame, []
         for k, v in enumerate((v1, v2, v3)):
             name = f"conv{k + 1}"
             z = pool(F.conv2d(s, getattr(self, f"{name}_w"), getattr(self, f"{name}_b"), padding=1), 2)
@@ -104,15 +110,20 @@ class EvalClip(nn.Module):
         return out / self.T
 
 
-def describe(model, T):
+def describe(model, T, fmt="onnx"):
     """What an exported file says about itself (ONNX metadata_props, NIR metadata): {key: text}."""
+    frame = ("one grey DVS frame per timestep (not spikes): the 64x64 uint8 DVS-PedX frame divided by 255, "
+             "float32 in 0..1")
+    if model.pad_mode == "neutral":
+        frame += ("; the first conv reads it minus 127/255 (pad_mode neutral), " +
+                  ("inside this graph" if fmt == "onnx" else "so feed this graph frame / 255 - 127/255"))
     return {
         "pedsnn_version": __version__,
         "model": f"pedsnn convsnn (the paper's Conv-SNN; pool {model.pool}, "
-                 f"conv_bias {str(getattr(model, 'conv_bias', True)).lower()}), eval mode, BN folded",
+                 f"conv_bias {str(getattr(model, 'conv_bias', True)).lower()}, pad_mode {model.pad_mode}), "
+                 "eval mode, BN folded",
         "T": str(int(T)),
-        "input": "one grey DVS frame per timestep (not spikes): the 64x64 uint8 DVS-PedX frame divided by 255, "
-                 "float32 in 0..1",
+        "input": frame,
         "input_scale": "1/255",
         "class_names": json.dumps(CLASS_NAMES),
         "logit_1": "crossing: the clip's pedestrian is crossing (P(crossing) = softmax(logits)[1]); "
@@ -216,7 +227,7 @@ def to_nir(model, T, pool_as="avg"):
     nodes["fc_out"] = nir.Affine(weight=p["fc_out"][0], bias=p["fc_out"][1])
     nodes["output"] = nir.Output(output_type={"output": np.array([2])})
     order = list(nodes)
-    metadata = {**describe(model, T), "source": f"pedsnn ConvSNN (avg pooling, BN folded; NIR {Pool.__name__})",
+    metadata = {**describe(model, T, "nir"), "source": f"pedsnn ConvSNN (avg pooling, BN folded; NIR {Pool.__name__})",
                 "dt": DT, "T": int(T), "input_shape": "[1, 64, 64] per timestep",
                 "readout": "logits = mean over the T timesteps of the output node; P(crossing) = softmax(logits)[1]",
                 "pooling": "SumPool2d 2x2; the conv weights and biases before it are divided by 4 (pedsnn's average "

@@ -63,6 +63,8 @@ ABLATION_CONDITIONS = {
     "no-oversample": {"oversample_jaad": False},
     "no-class-weights": {"class_weights": False},
     "paper-protocol": {"protocol": "paper"},
+    # conv1 on frame - 127/255, so its zero padding is "no event" (docs/model.md#padding)
+    "pad-neutral": {"pad_mode": "neutral"},
 }
 # the baselines preset: the Conv-SNN beside the same network without spikes, the same network on
 # the RGB frames of the same clips, and a logistic regression on event statistics
