@@ -196,8 +196,41 @@ def intent_table():
     return "\n".join(L)
 
 
+def _m(v):
+    return "–" if v is None else f"{v / 1e6:.2f} M"
+
+
+def preset_table(name):
+    """A recognition preset's summary (benchmarks/sweep-NAME-summary.json): each condition's combined
+    balanced accuracy over seeds (hierarchical bootstrap), its primary-endpoint verdict against the
+    baseline, per-domain recall and the operations and energy estimate per clip."""
+    s = load(f"sweep-{name}-summary.json")
+    prim, base = s["primary"], s["baseline"]
+    L = ["| condition | combined balanced acc. (mean over seeds) [95 % hierarchical CI] | against "
+         f"`{base}` (Holm, TOST ±2) | recall: " + " / ".join(SPLIT[d].split(", ")[1] for d in DOMAINS)
+         + " | effective ACs / clip | effective MACs / clip | fp32 µJ / clip |", "|---|---|---|---|---:|---:|---:|"]
+    for c, per in s["conditions"].items():
+        lv = prim["levels"].get(c)
+        level = f"{lv['estimate']:.3f} [{lv['ci95'][0]:.3f}, {lv['ci95'][1]:.3f}]" if lv else "–"
+        r = prim["comparisons"].get(c)
+        v = "–" if r is None or r.get("estimate") is None else (
+            f"{r['verdict']}: {_pt(r['estimate'])} [{_pt(r['ci95'][0])}, {_pt(r['ci95'][1])}] points, "
+            f"p = {r['p_holm']:.2g}" + ("" if r["paired"] else " (unpaired: other test clips)"))
+        recall = " / ".join(f"{per[d]['recall']['mean']:.3f}" for d in DOMAINS)
+        op = s["operations"].get(c, {})
+        mean = lambda k: (op.get(k) or {}).get("mean")  # noqa: E731
+        uj = mean("energy_uj_per_clip")
+        L.append(f"| `{c}` | {level} | {v} | {recall} | {_m(mean('effective_acs_per_clip'))} | "
+                 f"{_m(mean('effective_macs_per_clip'))} | {'–' if uj is None else f'{uj:.1f}'} |")
+    L += ["", f"{s['n_done']} of {s['n_trials']} trials, seeds {', '.join(map(str, s['seeds']))}; every trial tested on "
+          "the same fixed test set. Verdicts: better / worse / equivalent (TOST within ±2 points) / inconclusive, "
+          "Holm-adjusted across the conditions; intervals: hierarchical bootstrap over seeds, then test sequences. "
+          "Recall and operations: means over seeds (descriptive)."]
+    return "\n".join(L)
+
+
 TABLES = {"benchmarks": benchmarks_table, "convert": convert_table, "baselines": baselines_table,
-          "intent": intent_table}
+          "intent": intent_table, "ablation": lambda: preset_table("ablation")}
 BLOCK = re.compile(r"(<!-- generated: (\w+) \(docs/make_results.py\) -->\n).*?(<!-- end generated -->)", re.S)
 
 

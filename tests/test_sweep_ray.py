@@ -56,6 +56,13 @@ def test_sweep_writes_summary_report_and_rerun_retrains_nothing(ray_runtime, dat
     diff = summary["differences"]["b"]["combined"]["accuracy"]
     assert diff["n"] == 2 and diff["seeds"] == [1, 2]
     assert "a" not in summary["differences"]
+    assert summary["conditions"]["a"]["jaad"]["recall"]["n"] == 2  # per-domain recall (adverse weather)
+    # the primary endpoint from the trials' test_predictions.csv: Holm, TOST verdict, hierarchical interval
+    b = summary["primary"]["comparisons"]["b"]
+    assert b["paired"] and b["n_seeds"] == 2 and b["ci95"][0] <= b["estimate"] <= b["ci95"][1]
+    assert {"p_holm", "p_tost_holm"} <= set(b) and b["verdict"] in ("better", "worse", "equivalent", "inconclusive")
+    level = summary["primary"]["levels"]["a"]
+    assert level["n_seeds"] == 2 and level["ci95"][0] <= level["estimate"] <= level["ci95"][1]
     report = (out / "report.md").read_text()
     assert "95 % t-interval" in report and "sweep.png" in report and (out / "sweep.png").stat().st_size > 1000
 

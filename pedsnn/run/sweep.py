@@ -48,7 +48,7 @@ from ..infra.paths import check_apart
 from .rundir import DemoDir, RunDir, SweepDir
 
 
-METRICS = ("accuracy", "f1", "balanced_accuracy", "roc_auc")
+METRICS = ("accuracy", "f1", "balanced_accuracy", "roc_auc", "recall")  # recall per domain: the adverse-weather finding
 ROOT_KEYS = (*DOMAINS, "jaad_split_ids", "test_data")  # what the workers must be able to read
 SET_BY_SWEEP = ("seed", "threads", "workers")  # per-trial keys the sweep sets itself
 PRESETS = ("ablation", "baselines", "intent")

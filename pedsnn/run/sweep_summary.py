@@ -117,7 +117,8 @@ def primary_endpoint(out_dir, sweep, ok):
     condition against the baseline from the trials' test_predictions.csv, paired on the test clips
     where they are the same (else unpaired, and said so), by a bootstrap of seeds then test
     sequences; p-values and TOST (margin stats.MARGIN) Holm-adjusted across the conditions, each
-    worded better / worse / equivalent / inconclusive."""
+    worded better / worse / equivalent / inconclusive; beside them each condition's own level
+    (`levels`: mean over seeds with the hierarchical interval)."""
     tables = {c: {s: predictions.read(SweepDir(out_dir).trial(c, s).test_predictions)
                   for s in sweep["seeds"] if ok(c, s) and SweepDir(out_dir).trial(c, s).test_predictions.is_file()}
               for c in sweep["conditions"]}
@@ -125,7 +126,9 @@ def primary_endpoint(out_dir, sweep, ok):
         return {"note": "the baseline has no finished trial with test predictions: no comparison"}
     return {"metric": stats.PRIMARY, "split": "combined", "margin": stats.MARGIN, "alpha": stats.ALPHA,
             "adjustment": "Holm across the conditions (p and the TOST p separately)",
-            "comparisons": stats.compare_conditions(tables, sweep["baseline"])}
+            "comparisons": stats.compare_conditions(tables, sweep["baseline"]),
+            # each condition's own value: the mean over seeds, the same bootstrap's interval (descriptive)
+            "levels": {c: stats.hierarchical_bootstrap(t) for c, t in tables.items() if t}}
 
 
 def probes_across_seeds(out_dir, sweep, ok):
