@@ -89,6 +89,11 @@ def test_baselines_sweep_puts_operations_beside_accuracy(ray_runtime, tmp_path):
         energy = json.loads((out / "trials" / "convsnn" / f"seed-{s}" / "metrics.json").read_text())["energy"]
         assert snn["effective_acs_by_seed"][str(s)] == pytest.approx(energy["totals"]["effective_acs"])
     assert snn["effective_acs_per_clip"]["n"] == 2 and snn["effective_acs_per_clip"]["mean"] < CONV_MACS
+    # the padding's cost beside it: a clip without events, and lif1's border ring against its inside
+    no_event = [json.loads((out / "trials" / "convsnn" / f"seed-{s}" / "metrics.json").read_text())
+                ["energy"]["no_event_clip"]["effective_acs"] for s in (1, 2)]
+    assert snn["no_event_acs_per_clip"]["mean"] == pytest.approx(sum(no_event) / 2)
+    assert 0 <= snn["lif1_ring_rate"]["mean"] <= 1 and snn["lif1_inner_rate"]["n"] == 2
 
     report = (out / "report.md").read_text()
     assert "## Operations per clip and accuracy" in report and "ops_accuracy.png" in report

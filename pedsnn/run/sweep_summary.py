@@ -105,6 +105,10 @@ def condition_operations(out_dir, sweep, cond, done_seeds):
         out.update(effective_macs_per_clip=describe([e["totals"]["effective_macs"] for e in energy.values()]),
                    effective_acs_per_clip=describe([e["totals"]["effective_acs"] for e in energy.values()]),
                    effective_acs_by_seed={s: e["totals"]["effective_acs"] for s, e in energy.items()})
+        if all("no_event_clip" in e for e in energy.values()):  # what the padding costs without a single event
+            out.update(no_event_acs_per_clip=describe([e["no_event_clip"]["effective_acs"] for e in energy.values()]),
+                       lif1_ring_rate=describe([e["border"]["conv2"]["ring_rate"] for e in energy.values()]),
+                       lif1_inner_rate=describe([e["border"]["conv2"]["inner_rate"] for e in energy.values()]))
         uj = [e["energy"]["fp32"]["effective_uj"] for e in energy.values()]
     else:  # no block (events-logreg): its dense count is all it computes
         uj = [cost["macs_per_clip"] * CONSTANTS["fp32"]["pj_per_mac"] * 1e-6] * len(done_seeds)
