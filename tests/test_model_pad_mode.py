@@ -15,7 +15,7 @@ from test_model_equivalence import clips, run_both
 from pedsnn import config
 from pedsnn.cli import main as cli
 from pedsnn.errors import PedsnnError
-from pedsnn.model import energy
+from pedsnn.model import energy, export
 from pedsnn.model.convann import ConvANN
 from pedsnn.model.convsnn import NEUTRAL, ConvSNN
 from pedsnn.model.registry import build_model
@@ -115,6 +115,9 @@ def test_onnx_export_subtracts_inside_the_graph(tmp_path):
         ours = m(x).numpy()
     sess = ort.InferenceSession(str(tmp_path / "m.onnx"), providers=["CPUExecutionProvider"])
     assert np.abs(sess.run(None, {"clip": x.numpy()})[0] - ours).max() <= 1e-4
+    # a NIR graph cannot subtract, so its metadata tells the user to feed the centred frame
+    assert "feed this graph frame / 255 - 127/255" in export.describe(m, T, "nir")["input"]
+    assert "127/255" not in export.describe(model("zero"), T, "nir")["input"]
 
 
 def test_the_config_key_builds_the_model_and_is_refused_where_it_means_nothing():
