@@ -70,6 +70,9 @@ def test_sweep_writes_summary_report_and_rerun_retrains_nothing(ray_runtime, dat
     again = sweep_run.run_sweep(sweep_mod.load_sweep(spec), out, progress=False)
     assert again["n_done"] == 4
     assert mtimes(out / "trials") == before  # nothing retrained, nothing rewritten
+    # and the rerun's summary keeps the durations of the trials it did not train again
+    assert [t["seconds"] for t in again["trials"]] == [t["seconds"] for t in doc["trials"]]
+    assert all(t["seconds"] > 0 for t in again["trials"])
 
 
 @pytest.mark.slow

@@ -11,10 +11,21 @@ from ..config import DOMAINS
 from ..errors import PedsnnError, one_line_warnings, require
 from ..infra.locks import folder_lock
 from .raytools import START_DEADLINE_S, check_capacity, wait_one
-from .rundir import SweepDir
+from .rundir import SweepDir, read_json
 from .sweep import ROOT_KEYS, check_out_dir, trial_config, trial_dir, trial_finished
 from .sweep_report import write_report
 from .sweep_summary import summarize
+
+
+def _recorded_seconds(out_dir):
+    """{(condition, seed): seconds} of the trials an earlier run of this sweep timed (its
+    summary.json): a rerun keeps the durations of the trials it does not train again."""
+    try:
+        doc = read_json(SweepDir(out_dir).summary) or {}
+    except ValueError:  # a damaged summary is rewritten at the end; only its timings are lost
+        doc = {}
+    return {(t["condition"], t["seed"]): t["seconds"] for t in doc.get("trials", [])
+            if t.get("status") == "done" and t.get("seconds") is not None}
 
 
 def run_trial(cfg_dict, run_dir, log_path):
@@ -121,7 +132,7 @@ def _run_sweep(ray, sweep, out_dir, cpus_per_trial, max_retries, overwrite, prog
     log(f"sweep: {n_total} trials, {n_total - len(todo) - len(failed)} finished before, {len(todo)} to run"
         + (f", {len(failed)} with an invalid config" if failed else ""))
     task = ray.remote(run_trial).options(num_cpus=cpus_per_trial, max_retries=0)
-    attempts, pending, seconds = {}, {}, {}
+    attempts, pending, seconds = {}, {}, _recorded_seconds(out_dir)
 
     def submit(c, s, cfg):
         attempts[(c, s)] = attempts.get((c, s), 0) + 1
