@@ -208,8 +208,8 @@ def preset_table(name):
     prim, base = s["primary"], s["baseline"]
     L = ["| condition | combined balanced acc. (mean over seeds) [95 % hierarchical CI] | against "
          f"`{base}` (Holm, TOST ±2) | recall: " + " / ".join(SPLIT[d].split(", ")[1] for d in DOMAINS)
-         + " | effective ACs / clip | effective MACs / clip | fp32 µJ / clip | ACs of a clip without events | "
-         "lif1 rate: border ring / inside |", "|---|---|---|---|---:|---:|---:|---:|---:|"]
+         + " | effective ACs / clip | effective MACs / clip | fp32 µJ / clip | a clip without events: ACs / MACs | "
+         "conv2's input non-zero: border ring / inside |", "|---|---|---|---|---:|---:|---:|---:|---:|"]
     for c, per in s["conditions"].items():
         lv = prim["levels"].get(c)
         level = f"{lv['estimate']:.3f} [{lv['ci95'][0]:.3f}, {lv['ci95'][1]:.3f}]" if lv else "–"
@@ -224,7 +224,7 @@ def preset_table(name):
         ring, inner = mean("lif1_ring_rate"), mean("lif1_inner_rate")
         L.append(f"| `{c}` | {level} | {v} | {recall} | {_m(mean('effective_acs_per_clip'))} | "
                  f"{_m(mean('effective_macs_per_clip'))} | {'–' if uj is None else f'{uj:.1f}'} | "
-                 f"{_m(mean('no_event_acs_per_clip'))} | "
+                 f"{_m(mean('no_event_acs_per_clip'))} / {_m(mean('no_event_macs_per_clip'))} | "
                  + ("–" if ring is None else f"{ring:.3f} / {inner:.3f}") + " |")
     L += ["", f"{s['n_done']} of {s['n_trials']} trials, seeds {', '.join(map(str, s['seeds']))}; every trial tested on "
           "the same fixed test set. Verdicts: better / worse / equivalent (TOST within ±2 points) / inconclusive, "

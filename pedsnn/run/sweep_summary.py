@@ -107,6 +107,7 @@ def condition_operations(out_dir, sweep, cond, done_seeds):
                    effective_acs_by_seed={s: e["totals"]["effective_acs"] for s, e in energy.items()})
         if all("no_event_clip" in e for e in energy.values()):  # what the padding costs without a single event
             out.update(no_event_acs_per_clip=describe([e["no_event_clip"]["effective_acs"] for e in energy.values()]),
+                       no_event_macs_per_clip=describe([e["no_event_clip"]["effective_macs"] for e in energy.values()]),
                        lif1_ring_rate=describe([e["border"]["conv2"]["ring_rate"] for e in energy.values()]),
                        lif1_inner_rate=describe([e["border"]["conv2"]["inner_rate"] for e in energy.values()]))
         uj = [e["energy"]["fp32"]["effective_uj"] for e in energy.values()]
