@@ -18,7 +18,6 @@ BENCH = HERE.parent / "benchmarks"
 RESULTS = HERE / "results.md"
 MAIN, STREAM_TRAINED, CONVERT = "cpu-2core.json", "cpu-2core-stream-trained.json", "cpu-2core-convert.json"
 AVX2 = "cpu-2core-avx2.json"  # train and stream on an AVX2-only CPU (no AVX-512): the kernels' avx2 variant
-BASELINES = "sweep-baselines-summary.json"
 DOMAINS = ("jaad", "carla_normal", "carla_adverse")
 SPLIT = {"jaad": "synthetic, JAAD look", "carla_normal": "synthetic, CARLA look (normal)",
          "carla_adverse": "synthetic, CARLA look (adverse)"}
@@ -126,30 +125,6 @@ def _ci(d, signed=False):
     return f"{f.format(d['mean'])} [{f.format(d['ci95'][0])}, {f.format(d['ci95'][1])}]"
 
 
-def baselines_table():
-    s = load(BASELINES)
-    L = ["| model | combined accuracy, mean ± sd [95 % CI] | balanced acc. | ROC-AUC | accuracy − `convsnn` "
-         "(paired) [95 % CI], p | " + " | ".join(SPLIT[d] for d in DOMAINS) + " | operations / clip |",
-         "|---|---|---:|---:|---|" + "---:|" * len(DOMAINS) + "---:|"]
-    for m, per in s["conditions"].items():
-        c = per["combined"]
-        acc = c["accuracy"]
-        diff = s["differences"].get(m, {}).get("combined", {}).get("accuracy")
-        d = f"{_ci(diff, True)}, p = {diff['p']:.2g}" if diff else "–"
-        ops = s["operations"][m]
-        if ops["synops_per_clip"]:
-            o = (f"{ops['ops_per_clip']['mean'] / 1e6:.1f} M ({ops['synops_per_clip']['mean'] / 1e6:.1f} M SynOps + "
-                 f"input layer {ops['input_layer_macs_per_clip']['mean'] / 1e6:.1f} M MACs)")
-        else:
-            o = f"{ops['macs_per_clip'] / 1e6:.1f} M MACs" if ops["macs_per_clip"] > 1e5 else f"{ops['macs_per_clip']} MACs"
-        L.append(f"| `{m}` | {acc['mean']:.3f} ± {acc['sd']:.3f} [{acc['ci95'][0]:.3f}, {acc['ci95'][1]:.3f}] "
-                 f"| {c['balanced_accuracy']['mean']:.3f} | {c['roc_auc']['mean']:.3f} | {d} | "
-                 + " | ".join(f"{per[dm]['accuracy']['mean']:.3f}" for dm in DOMAINS) + f" | {o} |")
-    L += ["", f"{s['n_done']} of {s['n_trials']} trials, seeds {', '.join(map(str, s['seeds']))}; intervals: "
-          f"{s['interval']}; paired: {s['test']}. Operations: {s['operations_note']}."]
-    return "\n".join(L)
-
-
 INTENT = "sweep-intent-summary.json"
 
 
@@ -233,7 +208,7 @@ def preset_table(name):
     return "\n".join(L)
 
 
-TABLES = {"benchmarks": benchmarks_table, "convert": convert_table, "baselines": baselines_table,
+TABLES = {"benchmarks": benchmarks_table, "convert": convert_table, "baselines": lambda: preset_table("baselines"),
           "intent": intent_table, "ablation": lambda: preset_table("ablation")}
 BLOCK = re.compile(r"(<!-- generated: (\w+) \(docs/make_results.py\) -->\n).*?(<!-- end generated -->)", re.S)
 

@@ -70,6 +70,13 @@ def test_sweep_writes_summary_report_and_rerun_retrains_nothing(ray_runtime, dat
     again = sweep_run.run_sweep(sweep_mod.load_sweep(spec), out, progress=False)
     assert again["n_done"] == 4
     assert mtimes(out / "trials") == before  # nothing retrained, nothing rewritten
+    # a trial killed after metrics.json, before its probes and report, is not finished: it is redone
+    run = out / "trials" / "a" / "seed-1"
+    cfg = sweep_mod.trial_config(sweep_mod.load_sweep(spec), "a", 1, 1)
+    assert sweep_mod.trial_finished(run, cfg)
+    (run / "report.md").rename(tmp_path / "report.md")
+    assert not sweep_mod.trial_finished(run, cfg)
+    (tmp_path / "report.md").rename(run / "report.md")
     # and the rerun's summary keeps the durations of the trials it did not train again
     assert [t["seconds"] for t in again["trials"]] == [t["seconds"] for t in doc["trials"]]
     assert all(t["seconds"] > 0 for t in again["trials"])

@@ -199,10 +199,11 @@ def _comparable(cfg_dict):
 
 
 def trial_finished(run_dir, cfg):
-    """metrics.json is there and config.yaml is this trial's resolved config."""
+    """report.md is there (a trial writes it last: a trial killed while probing after metrics.json is
+    not finished, and its rerun re-evaluates it) and config.yaml is this trial's resolved config."""
     run_dir = Path(run_dir)
     run = RunDir(run_dir)
-    if not run.metrics.is_file() or not run.config.is_file():
+    if not run.metrics.is_file() or not run.report.is_file() or not run.config.is_file():
         return False
     try:
         saved = config_mod.load(run.config)
