@@ -99,7 +99,8 @@ class Config:
 CHOICES = {"protocol": ("grouped", "paper"), "jaad_split": ("protocol", "official"),
            "jaad_task": ("recognition", "anticipation"), "jaad_pedestrians": ("beh", "all"),
            "model": ("convsnn", "convann", "rgbcnn", "events-logreg", "events-map-logreg"), "input": ("dvs", "rgb"),
-           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "pad_mode": ("zero", "neutral"), "loss_norm": ("weights", "batch"),
+           "backend": ("auto", "reference", "torch", "cpp"), "pool": ("max", "avg"), "pad_mode": ("zero", "neutral"),
+           "loss_norm": ("weights", "batch"),
            "augment_mode": ("clip", "frame"), "task": ("recognition", "intent"), "input_crop": ("whole", "pedestrian")}
 # Which stage reads which key: each command offers as overrides only the keys it uses
 # (pedsnn.cli.overrides). Every Config field is in exactly one group.

@@ -25,9 +25,9 @@ Energy = effective MACs x pJ per MAC + effective ACs x pJ per AC, for three sets
 Not counted on either side: membrane updates, BN (folded), pooling, activations, spike routing,
 and (but for the third set) memory traffic. An estimate, never a measurement.
 
-The block also reports what the zero padding of a 127/255-grey input costs (pad_mode zero): the border ring of each
-map a layer reads (its rate against the inside, its share of the layer's operations) and the
-operations of a clip with no events at all (`no_event_clip`).
+The block also reports what the zero padding of a 127/255-grey input costs (pad_mode zero): the
+border ring of each map a layer reads (its rate against the inside, its share of the layer's
+operations) and the operations of a clip with no events at all (`no_event_clip`).
 """
 
 import numpy as np
