@@ -120,11 +120,6 @@ def convert_table():
     return "\n".join(L)
 
 
-def _ci(d, signed=False):
-    f = "{:+.3f}" if signed else "{:.3f}"
-    return f"{f.format(d['mean'])} [{f.format(d['ci95'][0])}, {f.format(d['ci95'][1])}]"
-
-
 INTENT = "sweep-intent-summary.json"
 
 

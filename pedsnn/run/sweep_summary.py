@@ -105,7 +105,9 @@ def condition_operations(out_dir, sweep, cond, done_seeds):
         out.update(effective_macs_per_clip=describe([e["totals"]["effective_macs"] for e in energy.values()]),
                    effective_acs_per_clip=describe([e["totals"]["effective_acs"] for e in energy.values()]),
                    effective_acs_by_seed={s: e["totals"]["effective_acs"] for s, e in energy.items()})
-        if all("no_event_clip" in e for e in energy.values()):  # what the padding costs without a single event
+        # what the padding costs: a clip without a single event, and the border ring of conv2's input
+        # (lif1's spikes; relu1's outputs in the ANN) against its inside
+        if all("no_event_clip" in e for e in energy.values()):
             out.update(no_event_acs_per_clip=describe([e["no_event_clip"]["effective_acs"] for e in energy.values()]),
                        no_event_macs_per_clip=describe([e["no_event_clip"]["effective_macs"] for e in energy.values()]),
                        lif1_ring_rate=describe([e["border"]["conv2"]["ring_rate"] for e in energy.values()]),
