@@ -105,6 +105,12 @@ def convert_table():
     for key, name in (("pedsnn_blosc_fps", "`--events-codec blosc`"), ("pedsnn_emulator_threads2_fps", "`--emulator-threads 2`")):
         if key in one:
             L.append(f"| 1 worker, {name} | | {one[key]:.1f} frames/s | | {82032 / one[key] / 60:.0f} min |")
+    for key, name in (("jaad_like", "JAAD's clip length (237 frames), 2 clips per worker"),
+                      ("ego_motion", "the same, a panning camera")):
+        if key in c:
+            r = c[key]
+            L.append(f"| {r['workers']} workers, {name} | | {r['pedsnn_fps']:.1f} frames/s | | "
+                     f"{r['pedsnn_jaad_minutes']:.0f} min |")
     stages = one["pedsnn_stage_seconds"]
     per = ", ".join(f"{k.replace('events_h5', 'event file')} {v / one['frames'] * 1e3:.1f}"
                     for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))
@@ -117,6 +123,11 @@ def convert_table():
           f"{per}. Event file size (fraction of the raw 24 bytes per event) at CPU seconds per million events "
           f"written: {codecs} (the smallest of the {len(other)} HDF5 filter settings measured beside them; "
           f"`h5_codecs` in the JSON has all)."]
+    runs_h5 = [(k, c[k]) for k in ("jaad_like", "ego_motion") if "events_file_fraction" in c.get(k, {})]
+    if runs_h5:
+        L[-1] += " The converted event files: " + ", ".join(
+            f"{r['events_file_fraction']:.1%} of their raw bytes at {r['events_per_pixel_per_frame']:.2f} events per "
+            f"pixel per frame ({k.replace('_', '-')})" for k, r in runs_h5) + "."
     return "\n".join(L)
 
 

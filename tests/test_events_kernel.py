@@ -140,10 +140,10 @@ def test_event_file_chunks_laid_out_in_c_are_numpys_bytes(monkeypatch):
     ev["t"][:4] = [0.0, 5e-7, 1.5e-6, 2.5e-6]  # microsecond ties round to even, as np.rint
     ev["x"], ev["y"] = rng.integers(0, 65536, 3000), rng.integers(0, 65536, 3000)
     ev["p"] = rng.choice([-1, 1], 3000)
-    c = [io.shuffled_chunk(ev[:n], 2048) for n in (2048, 700, 0)]
+    c = [io.column_chunk(ev[:n], 2048) for n in (2048, 700, 0)]
     monkeypatch.setattr(kernel, "load", lambda: None)
     for n, got in zip((2048, 700, 0), c):
-        want = io.shuffled_chunk(ev[:n], 2048)
+        want = io.column_chunk(ev[:n], 2048)
         assert all(np.array_equal(a, b) for a, b in zip(got, want)), n
 
 
@@ -156,4 +156,4 @@ def test_event_file_chunks_refuse_bad_events_by_name(field, value, message):
     ev["p"] = 1
     ev[field][4] = value
     with pytest.raises(PedsnnError, match=f"run.h5: {message}"):
-        io.shuffled_chunk(ev, 16, "run.h5")
+        io.column_chunk(ev, 16, "run.h5")

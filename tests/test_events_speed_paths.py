@@ -36,9 +36,9 @@ def test_background_writer_file_equals_write_h5_and_opens_with_plain_h5py(tmp_pa
     assert np.array_equal(back, ev) and fi.tolist() == [0, 3, 7]
     assert (w.n_events, w.n_on) == (len(ev), int((ev["p"] > 0).sum()))
     with h5py.File(tmp_path / "e.h5") as f, h5py.File(tmp_path / "ref.h5") as g:
-        # built-in filters only: plain gzip on the column chunks, shuffle + gzip on the times
+        # built-in filters only: plain gzip (no shuffle) on the column chunks and on the times
         assert f["events"].compression == "gzip" and f["events"].chunks == (1024, 1) and not f["events"].shuffle
-        assert f["events_t"].compression == "gzip" and f["events_t"].shuffle
+        assert f["events_t"].compression == "gzip" and not f["events_t"].shuffle
         assert np.array_equal(f["events"][()], g["events"][()])
         assert np.array_equal(f["events"][1000:1100], g["events"][1000:1100])  # chunk boundaries
         assert f.attrs["fps"] == 10.0 and f.attrs["emulator"] == '{"a": 1}'
@@ -57,6 +57,8 @@ def test_background_writer_blosc_round_trips(tmp_path):
 def test_background_writer_reports_bad_events_and_leaves_no_file(tmp_path):
     with pytest.raises(PedsnnError, match="codec"):
         EventFileWriter(tmp_path / "e.h5", codec="zip")
+    with pytest.raises(PedsnnError, match="e.h5: gzip level 4 is not one of ISA-L's levels 0-3"):
+        EventFileWriter(tmp_path / "e.h5", level=4)
     bad = blocks(1)[0]
     bad["p"][3] = 0
     w = EventFileWriter(tmp_path / "e.h5")
@@ -106,6 +108,11 @@ def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
     assert set(run["pedsnn_stage_share"]) == set(run["baseline_stage_share"])
     assert run["pedsnn_stage_seconds"]["events_h5"] > 0  # the writer thread's CPU time
     assert any(o["codec"] == "gzip1+shuffle" and o["plain_h5py"] for o in out["h5_codecs"]["options"])
+    assert {o["codec"] for o in out["h5_codecs"]["options"]} >= {"pedsnn writer, gzip-0", "pedsnn writer, gzip-1"}
+    for key in ("jaad_like", "ego_motion"):  # two clips per worker; the event files against their raw bytes
+        r = out[key]
+        assert r["clips"] == 2 and r["frames"] == 12 and r["pedsnn_fps"] > 0 and 0 < r["events_file_fraction"] < 1
+    assert out["ego_motion"]["events_per_pixel_per_frame"] > out["jaad_like"]["events_per_pixel_per_frame"]
 
 
 def vtest_grey(n=12, size=(160, 90)):

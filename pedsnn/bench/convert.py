@@ -8,12 +8,17 @@ JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one r
   timed per stage;
 - "pedsnn_stage_seconds": today's stages timed the same way, one after the other (uint8 frames,
   frames rendered from the emulator's counts, PNG without filter, the background writer, whose
-  thread's CPU time is the `events_h5` stage): where the time goes now;
+  thread's CPU time is the `events_h5` stage; FFmpeg's decoding threads count as `decode`): where
+  the time goes now;
 - "pedsnn": `pedsnn.run.convert.run_jobs` as `pedsnn convert` runs it (frames decoded ahead, events
   compressed by the background writer), with 1 and 2 worker processes (2 workers: 2 clips);
 - "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events,
-  and of `pedsnn convert`'s writer itself ("pedsnn writer, gzip|blosc": chunks laid out in C,
-  libdeflate or Blosc, from the events to the file).
+  and of `pedsnn convert`'s writer itself ("pedsnn writer, gzip-L|blosc": column chunks laid out
+  in C, ISA-L's deflate at level L or Blosc, from the events to the file).
+- "jaad_like": `pedsnn convert` as on JAAD, whose 346 videos average 237 frames: 2 clips of that
+  length per worker, so the worker processes start once for several clips (as they do once for a
+  whole dataset) and the run shows the pipeline's steady rate;
+- "ego_motion": the same with a panning camera (a dash cam's motion, 3x the events).
 Each number comes with the load average, since the host may be shared. The JAAD projection
 divides JAAD's 82,032 frames by the frames/s.
 """
@@ -36,7 +41,7 @@ from ..events.sources import open_source
 from ..run.convert import Job, run_jobs
 from .emulator import VIDEO
 
-JAAD_FRAMES = 82_032
+JAAD_FRAMES, JAAD_VIDEOS = 82_032, 346
 IN_SIZE, OUT_SIZE = (1920, 1080), (960, 540)
 
 
@@ -161,8 +166,10 @@ def baseline_sequence(clip, out_dir, seed=0, now=False):
     writer.close(frame_idx=np.concatenate([[0], np.cumsum(counts)]))
     stages["events_h5"] += clock() - t0
     seconds = clock() - start
-    if now:  # the writer's work is its thread's: all CPU time minus the main thread's
-        stages["events_h5"] = (time.process_time() - cpu0) - (time.thread_time() - main0)
+    if now:  # the writer's work is its thread's; the other threads' (FFmpeg's frame threads) is decoding
+        others = (time.process_time() - cpu0) - (time.thread_time() - main0) - writer.thread_cpu_seconds
+        stages["events_h5"] += writer.thread_cpu_seconds
+        stages["decode"] += max(0.0, others)
     return {"seconds": seconds, "stages": stages, "frames": n, "events": writer.n_events}
 
 
@@ -233,16 +240,16 @@ def h5_codecs(events_path, n_events=2_000_000):
                             "read_cpu_s_per_1M": round(r / len(rows) * 1e6, 4),
                             "size_fraction": round(p.stat().st_size / raw, 4), "plain_h5py": name.startswith("gzip")})
         # the writer `pedsnn convert` uses (its thread's CPU time included), at its levels
-        for codec, level in (("gzip", 1), ("gzip", 4), ("blosc", None)):
+        for codec, level in (("gzip", 0), ("gzip", 1), ("gzip", 3), ("blosc", None)):
             if codec == "blosc" and "blosc-lz4+shuffle" not in options:  # hdf5plugin not installed
                 continue
             p = Path(tmp) / "w.h5"
             c0 = time.process_time()
-            w = EventFileWriter(p, codec=codec, **({"level": level} if level else {}))
+            w = EventFileWriter(p, codec=codec, **({"level": level} if level is not None else {}))
             for lo in range(0, len(events), 100_000):  # frame-sized blocks
                 w.add(events[lo:lo + 100_000])
             w.close()
-            out.append({"codec": f"pedsnn writer, {codec}" + (f"-{level}" if level else ""), "chunks": [w.chunk_rows, 1],
+            out.append({"codec": f"pedsnn writer, {codec}" + (f"-{level}" if level is not None else ""), "chunks": [w.chunk_rows, 1],
                         "write_cpu_s_per_1M": round((time.process_time() - c0) / len(rows) * 1e6, 4),
                         "size_fraction": round(p.stat().st_size / raw, 4), "plain_h5py": codec == "gzip"})
     return {"events": len(rows), "options": out}
@@ -278,7 +285,12 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
                 run["baseline_stage_seconds"] = {k: round(v, 3) for k, v in st.items()}
                 run["events_per_frame"] = round(base[0]["events"] / (base[0]["frames"] - 1), 1)
                 run["events_per_pixel_per_frame"] = round(run["events_per_frame"] / (OUT_SIZE[0] * OUT_SIZE[1]), 3)
-                now = baseline_sequence(use[0], Path(tmp) / "now", now=True)["stages"]
+                threads = cv2.getNumThreads()
+                cv2.setNumThreads(1)  # as in a worker process: OpenCV's own threads would count as decoding
+                try:
+                    now = baseline_sequence(use[0], Path(tmp) / "now", now=True)["stages"]
+                finally:
+                    cv2.setNumThreads(threads)
                 total = sum(now.values())
                 run["pedsnn_stage_share"] = {k: round(v / total, 3) for k, v in now.items()}
                 run["pedsnn_stage_seconds"] = {k: round(v, 3) for k, v in now.items()}
@@ -290,20 +302,26 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
                     run["loadavg_after_variants"] = loadavg()
             result["runs"].append(run)
         result["h5_codecs"] = h5_codecs(Path(tmp) / "base1-0" / "events.h5", 300_000 if quick else 2_000_000)
-        # the ego-motion input (a panning camera, like JAAD's dash cam): pedsnn alone, the most workers
+        # JAAD's own clip length, 2 clips per worker; then a panning camera (JAAD's dash cam moves)
         w = max(workers)
-        pans = [Path(tmp) / f"pan{k}.mp4" for k in range(w)]
-        for c in pans:
-            make_clip(c, n_frames, EGO_PAN_PX)
-        la = loadavg()
-        ped_s, ped_frames = _run_pedsnn(pans, Path(tmp) / "ego", w)
-        events = sum(read_manifest(d)["counts"]["events"] for d in (Path(tmp) / "ego").rglob("clip*") if d.is_dir())
-        result["ego_motion"] = {"input": f"{VIDEO.name} upscaled 1.25x, a 1920x1080 window panning {EGO_PAN_PX} px "
-                                         "per frame", "workers": w, "frames": ped_frames,
-                                "pedsnn_fps": round(ped_frames / ped_s, 2),
-                                "pedsnn_jaad_minutes": round(JAAD_FRAMES / (ped_frames / ped_s) / 60, 1),
-                                "events_per_pixel_per_frame": round(events / (ped_frames - len(pans))
-                                                                    / (OUT_SIZE[0] * OUT_SIZE[1]), 3),
-                                "loadavg_before": la, "loadavg_after": loadavg()}
+        jaad_len = n_frames if quick else round(JAAD_FRAMES / JAAD_VIDEOS)
+        for key, pan, what in (("jaad_like", 0, f"{VIDEO.name} upscaled to 1920x1080"),
+                               ("ego_motion", EGO_PAN_PX, f"{VIDEO.name} upscaled 1.25x, a 1920x1080 window "
+                                                          f"panning {EGO_PAN_PX} px per frame")):
+            clips = [Path(tmp) / f"{key}{k}.mp4" for k in range(2 * w)]
+            for c in clips:
+                make_clip(c, jaad_len, pan)
+            la = loadavg()
+            ped_s, ped_frames = _run_pedsnn(clips, Path(tmp) / key, w)
+            events = sum(read_manifest(d)["counts"]["events"] for d in (Path(tmp) / key).rglob("clip*") if d.is_dir())
+            h5_bytes = sum(f.stat().st_size for f in (Path(tmp) / key).rglob("events.h5"))
+            result[key] = {"input": what, "workers": w, "clips": len(clips), "frames_per_clip": jaad_len,
+                           "frames": ped_frames, "pedsnn_fps": round(ped_frames / ped_s, 2),
+                           "pedsnn_jaad_minutes": round(JAAD_FRAMES / (ped_frames / ped_s) / 60, 1),
+                           "events_per_pixel_per_frame": round(events / (ped_frames - len(clips))
+                                                               / (OUT_SIZE[0] * OUT_SIZE[1]), 3),
+                           # the events.h5 files against their raw bytes (16 per row of `events`, 8 per time)
+                           "events_file_fraction": round(h5_bytes / (24 * events), 4),
+                           "loadavg_before": la, "loadavg_after": loadavg()}
     result["h5_codecs"]["loadavg"] = loadavg()
     return {"convert": result}

@@ -20,6 +20,7 @@ import io
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -226,40 +227,45 @@ def read_npz(path, with_frame_idx=False):
 
 # --- streaming writer ---------------------------------------------------------------------------
 
-# "gzip": `events` in column chunks (CHUNK_ROWS x 1: each chunk one of t_us, x, y, p) deflated by
-# libdeflate at GZIP_LEVEL, `events_t` shuffled then deflated; the output is a plain zlib stream, so
-# HDF5's own gzip filter reads it and plain h5py opens the file. "blosc": Blosc LZ4 with byte
+# "gzip": `events` in column chunks (CHUNK_ROWS x 1: each chunk one of t_us, x, y, p) and `events_t`
+# deflated by Intel's ISA-L (python-isal) at GZIP_LEVEL (its levels are 0-3), no shuffle filter; the
+# output is a plain zlib stream, so HDF5's own gzip filter reads it and plain h5py opens the file. "blosc": Blosc LZ4 with byte
 # shuffle, and readers need `import hdf5plugin` before h5py decodes it. The chunk shape and level
 # were chosen by CPU time and size (docs/benchmarks.md#measured-choices).
 EVENT_CODECS = ("gzip", "blosc")
 GZIP_LEVEL = 1
 CHUNK_ROWS = 65536
 LAYOUT = {"events_chunks": [CHUNK_ROWS, 1], "events_filters": f"gzip-{GZIP_LEVEL}",
-          "events_t_chunks": [CHUNK_ROWS], "events_t_filters": f"shuffle+gzip-{GZIP_LEVEL}"}
+          "events_t_chunks": [CHUNK_ROWS], "events_t_filters": f"gzip-{GZIP_LEVEL}"}
 
 
-def shuffled_chunk(events, m, path="events"):
+def column_chunk(events, m, path="events"):
     """(rows, times): m rows of `events` (<= m of them, checked as `_check_events` does) as the HDF5
     chunks hold them before deflate: the 4 column chunks of `events` (t_us, x, y, p one after the
-    other, little-endian uint32, no shuffle) and the chunk of `events_t` as HDF5's shuffle filter
-    leaves it (8 byte planes); the edge chunk zero-padded. In one C pass when the emulator's kernel is
-    built (the same bytes)."""
+    other, little-endian uint32) and the chunk of `events_t` (little-endian float64), as bytes; the
+    edge chunk zero-padded. In one C pass when the emulator's kernel is built (the same bytes)."""
     lib = kernel.load()
     if lib is not None and events.dtype == EVENT_DTYPE and sys.byteorder == "little":
         rows, times = np.empty(16 * m, np.uint8), np.empty(8 * m, np.uint8)
-        if lib.shuffled_chunk(np.ascontiguousarray(events), len(events), m, MAX_T_S, rows, times):
+        if lib.column_chunk(np.ascontiguousarray(events), len(events), m, MAX_T_S, rows, times):
             return rows, times
     r, t = _rows(events, path)  # (also where a bad event is named)
     rows, times = np.zeros((4, m), "<u4"), np.zeros(m, "<f8")
     rows[:, : len(r)], times[: len(t)] = r.T, t
-    return rows.reshape(-1).view(np.uint8), np.ascontiguousarray(times.view(np.uint8).reshape(m, 8).T).reshape(-1)
+    return rows.reshape(-1).view(np.uint8), times.view(np.uint8)
+
+
+def _bytes(events):
+    """A contiguous EVENT_DTYPE array as its N x 13 bytes (a view)."""
+    return np.ascontiguousarray(events).view(np.uint8).reshape(len(events), EVENT_DTYPE.itemsize)
 
 
 def _deflate(data, level=GZIP_LEVEL):
-    """One chunk as HDF5's deflate filter stores it (a zlib stream; libdeflate releases the GIL)."""
-    import deflate
+    """One chunk as HDF5's deflate filter stores it: a zlib stream, by ISA-L (a quarter of
+    libdeflate's CPU time at level 1 on event columns; it releases the GIL)."""
+    from isal import isal_zlib
 
-    return deflate.zlib_compress(data, level)
+    return isal_zlib.compress(data, level)
 
 
 class EventFileWriter:
@@ -283,11 +289,15 @@ class EventFileWriter:
             require("hdf5plugin", "blosc", "the blosc events codec")
         self.path, self.attrs, self.codec, self.exact_t = Path(path), attrs or {}, codec, exact_t
         self.chunk_rows, self.level = int(chunk_rows), int(level)
+        if codec == "gzip" and not 0 <= self.level <= 3:
+            raise PedsnnError(f"{path}: gzip level {level} is not one of ISA-L's levels 0-3")
         self.n_events = self.n_on = 0
+        self.thread_cpu_seconds = None
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-writer")
         self._queue = queue.Queue(maxsize=queue_blocks)
         self._error = None
-        self._carry = np.empty(0, EVENT_DTYPE)  # events not yet a whole chunk
+        self._carry = np.empty(self.chunk_rows, EVENT_DTYPE)  # events not yet a whole chunk: the first
+        self._n_carry = 0                                       # _n_carry of this buffer
         self._file = self._open()
         self._thread = threading.Thread(target=self._work, name="pedsnn-event-writer", daemon=True)
         self._thread.start()
@@ -295,9 +305,8 @@ class EventFileWriter:
     def _open(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         f = h5py.File(self._tmp, "w")
-        if self.codec == "gzip":  # the times shuffled, the columns not (docs/emulator.md#hdf5)
-            kw_t = dict(compression="gzip", compression_opts=self.level, shuffle=True)
-            kw = dict(compression="gzip", compression_opts=self.level)
+        if self.codec == "gzip":  # no shuffle filter (docs/emulator.md#hdf5)
+            kw = kw_t = dict(compression="gzip", compression_opts=self.level)
         else:
             hdf5plugin = require("hdf5plugin", "blosc", "the blosc events codec")
             kw = kw_t = dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
@@ -308,6 +317,7 @@ class EventFileWriter:
             f.create_dataset("events_t", shape=(0,), dtype=np.float64, maxshape=(None,), chunks=(c,), **kw_t)
         for key, value in self.attrs.items():
             f.attrs[key] = value if isinstance(value, (str, int, float, bool, np.number)) else json.dumps(value)
+        self._datasets = [f["events"]] + ([f["events_t"]] if self.exact_t else [])
         return f
 
     def add(self, events):
@@ -352,6 +362,7 @@ class EventFileWriter:
         while True:
             events = self._queue.get()
             if events is None:
+                self.thread_cpu_seconds = time.thread_time()  # the writer's cost (pedsnn bench convert)
                 return
             if self._error is None:
                 try:
@@ -365,26 +376,28 @@ class EventFileWriter:
 
     def _write(self, events, final=False):
         """Write whole chunks of the carried-over and the new events (all of them when `final`, the
-        edge chunk padded); carry the rest. Chunks are slices of the caller's block: only the one
-        that straddles two blocks is copied."""
-        c = self.chunk_rows
-        if len(self._carry):
-            head = events[: c - len(self._carry)]
-            events = events[len(head):]
-            self._carry = np.concatenate([self._carry, head])
-            if len(self._carry) == c or final:
-                self._write_chunks(self._carry)
-                self._carry = events[:0]
-        if len(self._carry) == 0:  # (else the new block fit in the carry)
+        edge chunk padded); carry the rest. Chunks are slices of the caller's block: only the events
+        of a chunk that straddles two blocks are copied, as bytes into one buffer (a structured
+        concatenate is an element loop, a fresh array a page fault per 4 KiB)."""
+        c, k = self.chunk_rows, self._n_carry
+        if k:
+            head = min(c - k, len(events))
+            _bytes(self._carry)[k:k + head] = _bytes(events[:head])
+            self._n_carry, events = k + head, events[head:]
+            if self._n_carry == c or final:
+                self._write_chunks(self._carry[:self._n_carry])
+                self._n_carry = 0
+        if self._n_carry == 0:  # (else the new block fit in the carry)
             n = len(events) if final else len(events) // c * c
             if n:
                 self._write_chunks(events[:n])
-            self._carry = events[n:]
+            _bytes(self._carry)[:len(events) - n] = _bytes(events[n:])
+            self._n_carry = len(events) - n
 
     def _write_chunks(self, events):
         """Append `events` (whole chunks, but for the very last write) to the datasets."""
         c, n = self.chunk_rows, len(events)
-        datasets = [self._file["events"]] + ([self._file["events_t"]] if self.exact_t else [])
+        datasets = self._datasets
         start = datasets[0].shape[0]  # a multiple of the chunk size until the final write
         for d in datasets:
             d.resize(start + n, axis=0)
@@ -392,9 +405,10 @@ class EventFileWriter:
             for d, data in zip(datasets, _rows(events, self.path)):
                 d[start:] = data
             return
+        ids = [d.id for d in datasets]
         for lo in range(0, n, c):  # laid out and compressed here, stored as is: HDF5's filters are not run
-            rows, times = shuffled_chunk(events[lo:lo + c], c, self.path)
+            rows, times = column_chunk(events[lo:lo + c], c, self.path)
             for col in range(4):
-                self._file["events"].id.write_direct_chunk((start + lo, col), _deflate(rows[4 * c * col:4 * c * (col + 1)], self.level))
+                ids[0].write_direct_chunk((start + lo, col), _deflate(rows[4 * c * col:4 * c * (col + 1)], self.level))
             if self.exact_t:
-                self._file["events_t"].id.write_direct_chunk((start + lo,), _deflate(times, self.level))
+                ids[1].write_direct_chunk((start + lo,), _deflate(times, self.level))

@@ -3,7 +3,7 @@
 It does EventEmulator's per-pixel frame step (low-pass, leak, threshold counts, base update) in one
 pass over the pixels instead of a dozen NumPy passes, builds the events straight into the event
 array, and draws the leak's normals (`normal_from_bits`) in one vectorised pass. It also lays out
-and checks the event file's HDF5 chunks (`shuffled_chunk`, for pedsnn.events.io's writer). Same
+and checks the event file's HDF5 chunks (`column_chunk`, for pedsnn.events.io's writer). Same
 operations, same precision, no FMA contraction: every result is bit-identical to the NumPy path's
 (tests/test_events_kernel.py). Compiled on first use with the system C compiler ($CC, else cc /
 gcc / clang) into the kernel cache (pedsnn.infra.kernel_cache; under a second); when no compiler works,
@@ -38,7 +38,7 @@ SIGNATURES = {
     "frame_step": (None, [_i64_t, _u8, _f64, _f64, _f64, _f64, ctypes.c_void_p, _f32, _float, _float, _f32, _f32, _int,
                           _i32, _i32, _i32, _i32, _i64]),
     "build_events": (None, [_i32, _i32, _i64_t, _i32, _i32, _i64_t, _f64, _i64_t, _i64_t, _any, _i64]),
-    "shuffled_chunk": (_int, [_any, _i64_t, _i64_t, ctypes.c_double, _u8, _u8]),
+    "column_chunk": (_int, [_any, _i64_t, _i64_t, ctypes.c_double, _u8, _u8]),
     "normal_from_bits": (None, [np.ctypeslib.ndpointer(np.uint64, flags="C_CONTIGUOUS"), _i64_t, _f32, _f32]),
 }
 

@@ -118,15 +118,15 @@ void build_events(const int32_t *idx_on, const int32_t *cnt_on, int64_t n_on, co
 
 /* m rows of an event file as its HDF5 chunks hold them before deflate (pedsnn.events.io): the
    `events` dataset [t_us, x, y, p01] (uint32, little-endian) is chunked one column at a time, so
-   `rows` holds 4 chunks of m values, column c at 4mc (no shuffle filter: one column deflates well
-   as it is); the m float64 times of `events_t` as the shuffle filter leaves them, 8 byte planes.
+   `rows` holds 4 chunks of m values, column c at 4mc; `times` the m float64 times of `events_t`.
+   No shuffle filter on either: libdeflate is faster on the plain values and they deflate as well.
    Rows n..m-1 (the edge chunk's padding) are zeros. Returns 0 if an event has a time outside
    0..max_t (or NaN) or a polarity other than +-1 (the caller names it). */
-int shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, double max_t, uint8_t *rows, uint8_t *times) {
+int column_chunk(const uint8_t *ev, int64_t n, int64_t m, double max_t, uint8_t *rows, uint8_t *times) {
     int ok = 1;
     uint32_t *col = (uint32_t *)rows;  /* numpy allocates it aligned */
-    memset(rows, 0, (size_t)(16 * m));
-    memset(times, 0, (size_t)(8 * m));
+    for (int c = 0; c < 4; c++) memset(col + c * m + n, 0, (size_t)(4 * (m - n)));
+    memset(times + 8 * n, 0, (size_t)(8 * (m - n)));
     for (int64_t r = 0; r < n; r++) {
         const uint8_t *e = ev + 13 * r;
         double t;
@@ -136,12 +136,16 @@ int shuffled_chunk(const uint8_t *ev, int64_t n, int64_t m, double max_t, uint8_
         memcpy(&x, e + 8, 2);
         memcpy(&y, e + 10, 2);
         memcpy(&p, e + 12, 1);
-        ok &= (t >= 0.0) & (t <= max_t) & ((p == 1) | (p == -1));
-        uint32_t v[4] = {(uint32_t)nearbyint(t * 1e6), x, y, p > 0};  /* np.rint: ties to even */
-        for (int c = 0; c < 4; c++) col[c * m + r] = v[c];  /* little-endian hosts only (the caller checks) */
-        uint64_t bits;
-        memcpy(&bits, &t, 8);
-        for (int b = 0; b < 8; b++) times[b * m + r] = (uint8_t)(bits >> (8 * b));
+        int good = (t >= 0.0) & (t <= max_t) & ((p == 1) | (p == -1));
+        ok &= good;
+        /* np.rint (ties to even) without a libm call: adding 2^52 rounds to an integer in the
+           default rounding mode, exact for 0 <= v < 2^52 (v <= max_t * 1e6 < 2^33) */
+        double v = t * 1e6, rounded = (v + 0x1p52) - 0x1p52;
+        col[r] = good ? (uint32_t)rounded : 0;  /* (a bad time is refused, not converted) */
+        col[m + r] = x;
+        col[2 * m + r] = y;
+        col[3 * m + r] = p > 0;
+        memcpy(times + 8 * r, &t, 8);  /* little-endian hosts only (the caller checks) */
     }
     return ok;
 }
