@@ -157,3 +157,19 @@ def test_event_file_chunks_refuse_bad_events_by_name(field, value, message):
     ev[field][4] = value
     with pytest.raises(PedsnnError, match=f"run.h5: {message}"):
         io.column_chunk(ev, 16, "run.h5")
+
+
+def test_pcg64_words_in_c_are_numpys_random_raw_and_leave_the_same_state():
+    from pedsnn.events.emulate import random_words
+
+    lib = need_emulator_kernel()
+    for seed in (0, 12345, 2**63 + 7):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        for r in (a, b):  # a buffered 32-bit half word stays buffered
+            r.integers(0, 10, dtype=np.uint32)
+        for n in (0, 1, 5, 100_003):
+            assert np.array_equal(random_words(a, n, lib), b.bit_generator.random_raw(n)), (seed, n)
+            assert a.bit_generator.state == b.bit_generator.state
+        assert a.random() == b.random() and a.integers(0, 10, dtype=np.uint32) == b.integers(0, 10, dtype=np.uint32)
+    other = np.random.Generator(np.random.MT19937(3))  # not PCG64: NumPy's own words
+    assert np.array_equal(random_words(other, 9, lib), np.random.Generator(np.random.MT19937(3)).bit_generator.random_raw(9))

@@ -168,14 +168,34 @@ def draw_normal_f32(rng, shape, out=None, kernel="auto"):
     the same operations, so the draws are the same bits, but takes about 6x the C kernel's time."""
     n = int(np.prod(shape))
     m = (n + 1) // 2
-    bits = rng.bit_generator.random_raw(m)
-    z = np.empty(n, np.float32) if out is None else out.reshape(-1)
     lib = _kernel.load() if kernel != "numpy" else None
+    bits = random_words(rng, m, lib)
+    z = np.empty(n, np.float32) if out is None else out.reshape(-1)
     if lib is not None:
         lib.normal_from_bits(bits, n, _BOX_MULLER, z)
     else:
         _box_muller_numpy(bits, n, z)
     return z.reshape(shape)
+
+
+_MASK64 = (1 << 64) - 1
+
+
+def random_words(rng, n, lib=None):
+    """`rng.bit_generator.random_raw(n)`, the same words and the same state after; drawn by the C
+    kernel `lib` (pcg64_words) when the generator is NumPy's PCG64 (default_rng's)."""
+    bg = rng.bit_generator
+    if lib is None or type(bg) is not np.random.PCG64:
+        return bg.random_raw(n)
+    st = bg.state
+    pcg = st["state"]
+    state = np.array([pcg["state"] >> 64, pcg["state"] & _MASK64], np.uint64)
+    inc = np.array([pcg["inc"] >> 64, pcg["inc"] & _MASK64], np.uint64)
+    out = np.empty(n, np.uint64)
+    if not lib.pcg64_words(state, inc, n, out):  # a compiler without 128-bit integers
+        return bg.random_raw(n)
+    bg.state = {**st, "state": {"state": (int(state[0]) << 64) | int(state[1]), "inc": pcg["inc"]}}
+    return out
 
 
 def _box_muller_numpy(bits, n, z, chunk=16384):

@@ -33,13 +33,15 @@ _u8, _f32, _f64, _i32, _i64 = (np.ctypeslib.ndpointer(t, flags="C_CONTIGUOUS")
                                for t in (np.uint8, np.float32, np.float64, np.int32, np.int64))
 _any = np.ctypeslib.ndpointer(flags="C_CONTIGUOUS")
 _i64_t, _int, _float = ctypes.c_int64, ctypes.c_int, ctypes.c_float
+_u64 = np.ctypeslib.ndpointer(np.uint64, flags="C_CONTIGUOUS")
 SIGNATURES = {
     "to_u8": (_int, [_i64_t, _f32, _u8]),
     "frame_step": (None, [_i64_t, _u8, _f64, _f64, _f64, _f64, ctypes.c_void_p, _f32, _float, _float, _f32, _f32, _int,
                           _i32, _i32, _i32, _i32, _i64]),
     "build_events": (None, [_i32, _i32, _i64_t, _i32, _i32, _i64_t, _f64, _i64_t, _i64_t, _any, _i64]),
     "column_chunk": (_int, [_any, _i64_t, _i64_t, ctypes.c_double, _u8, _u8]),
-    "normal_from_bits": (None, [np.ctypeslib.ndpointer(np.uint64, flags="C_CONTIGUOUS"), _i64_t, _f32, _f32]),
+    "normal_from_bits": (None, [_u64, _i64_t, _f32, _f32]),
+    "pcg64_words": (_int, [_u64, _u64, _i64_t, _u64]),
 }
 
 

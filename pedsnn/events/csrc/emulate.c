@@ -184,6 +184,30 @@ static inline void box_muller(uint64_t w, const float *c, float *zs, float *zc) 
     *zc = r * (((q + 1) & 2) ? -ca : ca);
 }
 
+/* n words of NumPy's PCG64 (XSL-RR 128/64: numpy.random.PCG64.random_raw, word for word), from
+   state[2] and inc[2] (high, low 64 bits); the state after the last word is written back to
+   `state`. About 60 % of random_raw's time (no call through a function pointer per word). Returns
+   0 where the compiler has no 128-bit integers (the caller then uses random_raw). */
+int pcg64_words(uint64_t *state, const uint64_t *inc, int64_t n, uint64_t *out) {
+#ifdef __SIZEOF_INT128__
+    typedef unsigned __int128 u128;
+    const u128 mult = ((u128)0x2360ED051FC65DA4ULL << 64) | 0x4385DF649FCCF645ULL;
+    u128 s = ((u128)state[0] << 64) | state[1], add = ((u128)inc[0] << 64) | inc[1];
+    for (int64_t k = 0; k < n; k++) {
+        s = s * mult + add;
+        uint64_t x = (uint64_t)(s >> 64) ^ (uint64_t)s;
+        unsigned rot = (unsigned)(s >> 122);
+        out[k] = (x >> rot) | (x << ((64 - rot) & 63));
+    }
+    state[0] = (uint64_t)(s >> 64);
+    state[1] = (uint64_t)s;
+    return 1;
+#else
+    (void)state; (void)inc; (void)n; (void)out;
+    return 0;
+#endif
+}
+
 void normal_from_bits(const uint64_t *bits, int64_t n, const float *c, float *z) {
     int64_t m = (n + 1) / 2;
     for (int64_t i = 0; i < n - m; i++) box_muller(bits[i], c, &z[i], &z[m + i]);
