@@ -117,3 +117,39 @@ def test_two_workers_give_the_sequential_result(tmp_path, capsys):
         assert m["threads"] == {"cv2": 1, "OMP_NUM_THREADS": "1"}  # one thread per worker process
     rc, _, err = run_convert(capsys, src, tmp_path / "bad", "--workers", "0")
     assert rc == 1 and "--workers" in err
+
+
+def test_a_conversion_begun_with_the_earlier_event_layout_resumes_and_keeps_its_files(tmp_path, capsys):
+    """Sequences finished by an earlier version (row chunks, shuffled times) stay as they are and
+    read the same; the rest are converted with today's layout, which the manifests record."""
+    import h5py
+
+    from pedsnn.events import io
+    from pedsnn.events.sequence import read_manifest, write_manifest
+
+    src, out = videos(tmp_path / "in", 2), tmp_path / "out"
+    assert run_convert(capsys, src, out)[0] == 0
+    old = out / "clip0"
+    with h5py.File(old / "events.h5") as f:
+        rows, t, fi = f["events"][()], f["events_t"][()], f["frame_idx"][()]
+    with h5py.File(old / "events.h5", "w") as f:  # as the earlier writer laid it out
+        f.create_dataset("events", data=rows, maxshape=(None, 4), chunks=(16384, 4), compression="gzip")
+        f.create_dataset("events_t", data=t, maxshape=(None,), chunks=(16384,), compression="gzip", shuffle=True)
+        f.create_dataset("frame_idx", data=fi, compression="gzip")
+    m = read_manifest(old)
+    m["events_layout"] = {"events_chunks": [16384, 4], "events_filters": "gzip-4", "events_t_chunks": [16384],
+                          "events_t_filters": "shuffle+gzip-4", "codec": "gzip"}
+    write_manifest(old, m)
+    want = read_h5(old / "events.h5")
+    old_bytes = (old / "events.h5").read_bytes()
+    for p in (out / "clip1").iterdir():  # clip1 not converted yet, as after a kill
+        p.unlink()
+    (out / "clip1").rmdir()
+
+    rc, stdout, _ = run_convert(capsys, src, out)
+    assert rc == 0 and "1 of 2 sequences already converted" in stdout
+    assert (old / "events.h5").read_bytes() == old_bytes and read_manifest(old)["events_layout"]["events_chunks"] == [16384, 4]
+    assert all(np.array_equal(read_h5(old / "events.h5")[k], want[k]) for k in "txyp")
+    assert read_manifest(out / "clip1")["events_layout"] == {**io.LAYOUT, "codec": "gzip"}
+    with h5py.File(out / "clip1" / "events.h5") as f:
+        assert f["events"].chunks == (io.CHUNK_ROWS, 1) and not f["events_t"].shuffle

@@ -172,4 +172,5 @@ def test_pcg64_words_in_c_are_numpys_random_raw_and_leave_the_same_state():
             assert a.bit_generator.state == b.bit_generator.state
         assert a.random() == b.random() and a.integers(0, 10, dtype=np.uint32) == b.integers(0, 10, dtype=np.uint32)
     other = np.random.Generator(np.random.MT19937(3))  # not PCG64: NumPy's own words
-    assert np.array_equal(random_words(other, 9, lib), np.random.Generator(np.random.MT19937(3)).bit_generator.random_raw(9))
+    want = np.random.Generator(np.random.MT19937(3)).bit_generator.random_raw(9)
+    assert np.array_equal(random_words(other, 9, lib), want)

@@ -249,7 +249,8 @@ def h5_codecs(events_path, n_events=2_000_000):
             for lo in range(0, len(events), 100_000):  # frame-sized blocks
                 w.add(events[lo:lo + 100_000])
             w.close()
-            out.append({"codec": f"pedsnn writer, {codec}" + (f"-{level}" if level is not None else ""), "chunks": [w.chunk_rows, 1],
+            name = f"pedsnn writer, {codec}" + (f"-{level}" if level is not None else "")
+            out.append({"codec": name, "chunks": [w.chunk_rows, 1],
                         "write_cpu_s_per_1M": round((time.process_time() - c0) / len(rows) * 1e6, 4),
                         "size_fraction": round(p.stat().st_size / raw, 4), "plain_h5py": codec == "gzip"})
     return {"events": len(rows), "options": out}

@@ -45,7 +45,8 @@ def add_arguments(p):
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes, one thread each (default 1)")
     p.add_argument("--events-codec", choices=("gzip", "blosc"), default="gzip",
                    help="events.h5 compression: gzip (default; plain h5py reads it) or blosc (LZ4 with byte "
-                        "shuffle; slower to write than gzip here and a little larger; readers need `import hdf5plugin`)")
+                        "shuffle; slower to write than gzip here and a little larger; readers need "
+                        "`import hdf5plugin`)")
     p.add_argument("--emulator-threads", type=int, choices=(1, 2), default=1,
                    help="2: draw each sequence's noise in a second thread (same events; for fewer sequences than cores)")
     p.add_argument("--ray", action="store_true", help="one Ray task per sequence (a local Ray runtime, or --address)")

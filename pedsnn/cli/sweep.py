@@ -16,10 +16,10 @@ def add_arguments(p):
     p.add_argument("sweep", nargs="?", help="SWEEP.yaml: base, conditions, seeds, baseline")
     p.add_argument("--out", required=True, help="sweep folder (trials/, summary.json, report.md)")
     p.add_argument("--preset", choices=PRESETS,
-                   help="built-in sweep instead of SWEEP.yaml, on the demo data: ablation (the paper's "
-                        "questions, 3 seeds), baselines (convsnn, convann, rgbcnn, events-logreg; 3 seeds) or "
-                        "intent (convsnn beside events-map-logreg and events-logreg on the intent task, 5 seeds, "
-                        "probes tested across seeds)")
+                   help="built-in sweep instead of SWEEP.yaml, on the demo data, 5 seeds each, tested on one "
+                        "fixed test set: ablation (the paper's questions), baselines (convsnn, convann, rgbcnn, "
+                        "events-logreg) or intent (convsnn beside events-map-logreg and events-logreg on the "
+                        "intent task); probes tested across seeds")
     p.add_argument("--address", help="join this Ray cluster: its HOST:PORT (e.g. head:6379), auto, or ray://head:10001 "
                                      "(Ray Client: needs pip install 'ray[client]'); default: a local runtime. "
                                      f"An address that does not answer within {CONNECT_DEADLINE_S:g} s is an error")

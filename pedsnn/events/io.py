@@ -229,9 +229,9 @@ def read_npz(path, with_frame_idx=False):
 
 # "gzip": `events` in column chunks (CHUNK_ROWS x 1: each chunk one of t_us, x, y, p) and `events_t`
 # deflated by Intel's ISA-L (python-isal) at GZIP_LEVEL (its levels are 0-3), no shuffle filter; the
-# output is a plain zlib stream, so HDF5's own gzip filter reads it and plain h5py opens the file. "blosc": Blosc LZ4 with byte
-# shuffle, and readers need `import hdf5plugin` before h5py decodes it. The chunk shape and level
-# were chosen by CPU time and size (docs/benchmarks.md#measured-choices).
+# output is a plain zlib stream, so HDF5's own gzip filter reads it and plain h5py opens the file.
+# "blosc": Blosc LZ4 with byte shuffle, and readers need `import hdf5plugin` before h5py decodes it.
+# The chunk shape, filters and level were chosen by CPU time and size (docs/benchmarks.md#measured-choices).
 EVENT_CODECS = ("gzip", "blosc")
 GZIP_LEVEL = 1
 CHUNK_ROWS = 65536
