@@ -23,7 +23,6 @@ e.g. the AVX2 kernels can be measured on an AVX-512 machine; `kernel_variant()` 
 """
 
 import os
-import threading
 from pathlib import Path
 
 import torch
@@ -105,21 +104,6 @@ def build_error():
 
 
 XS = 7  # position of the layer's input among LIFLayer.apply's arguments
-_SCRATCH = threading.local()  # per thread: {(shape, dtype, format): tensor}
-
-
-def _scratch(shape, dtype, fmt, keep=4):
-    """An uninitialised tensor kept for the next call with the same shape: dL/dz of conv2 is 38 MB
-    at batch 32, T 9, above glibc's largest mmap threshold (32 MiB, infra/runtime.py), so a fresh one
-    is mapped and faulted in page by page every step (9,216 faults, ~6 % of the step on 2 cores).
-    The caller overwrites all of it and lets go of it before returning."""
-    cache = _SCRATCH.__dict__.setdefault("buffers", {})
-    key = (tuple(shape), dtype, fmt)
-    if key not in cache:
-        while len(cache) >= keep:  # e.g. an epoch's last, smaller batch: the oldest shapes go
-            cache.pop(next(iter(cache)))
-        cache[key] = torch.empty(shape, dtype=dtype, memory_format=fmt)
-    return cache[key]
 
 
 class LIFLayer(torch.autograd.Function):
@@ -192,7 +176,7 @@ class LIFLayer(torch.autograd.Function):
                                for t, xt in enumerate(x.split(B))]).sum(0)
         else:
             # dL/dz of all T, written per timestep into one tensor (z's shape and layout, time-major)
-            g_z = _scratch((T * B, *zs[0].shape[1:]), x.dtype, fmt)
+            g_z = torch.empty((T * B, *zs[0].shape[1:]), dtype=x.dtype, memory_format=fmt)
             for t, gz in enumerate(g_z.split(B)):
                 ext.bn_pool_backward(zs[t], gy[t], gamma, stats[t], red[t], eps, K, n, gz)
             if K == 1:
