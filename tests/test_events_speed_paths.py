@@ -187,3 +187,25 @@ def test_background_writer_keeps_every_event_whatever_the_block_sizes(tmp_path, 
     assert np.array_equal(read_h5(tmp_path / "e.h5"), ev)
     with h5py.File(tmp_path / "e.h5") as f:
         assert f["events"].shape == (len(ev), 4)
+
+
+def test_grey_png_of_a_source_frame_decodes_to_the_frame_in_every_reader(tmp_path):
+    import cv2
+    from PIL import Image
+
+    from pedsnn.events.sequence import encode_grey_png, write_frame
+
+    rng = np.random.default_rng(0)
+    frame = rng.choice(np.array([0, 127, 255], np.uint8), (54, 96), p=[0.05, 0.9, 0.05])
+    frame[:, 40:] = 127  # long runs, as a SOURCE frame has
+    odd = rng.integers(0, 256, (7, 3), dtype=np.uint8)  # any 2-D uint8 image, odd sizes too
+    for img in (frame, odd, frame[:1, :1]):
+        png = encode_grey_png(img)
+        assert np.array_equal(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED), img)
+        (tmp_path / "f.png").write_bytes(png)
+        with Image.open(tmp_path / "f.png") as im:
+            assert im.mode == "L" and np.array_equal(np.asarray(im), img)
+    assert write_frame(tmp_path, 3, frame, 1) == "3-1.png"
+    assert np.array_equal(cv2.imread(str(tmp_path / "3-1.png"), cv2.IMREAD_UNCHANGED), frame)
+    with pytest.raises(PedsnnError, match="2-D uint8"):
+        encode_grey_png(np.zeros((0, 4), np.uint8))

@@ -7,9 +7,9 @@ JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one r
   binning the events, cv2's default PNG, h5py's gzip-4 events without shuffle in the same thread;
   timed per stage;
 - "pedsnn_stage_seconds": today's stages timed the same way, one after the other (uint8 frames,
-  frames rendered from the emulator's counts, PNG without filter, the background writer, whose
-  thread's CPU time is the `events_h5` stage; FFmpeg's decoding threads count as `decode`): where
-  the time goes now;
+  frames rendered from the emulator's counts, PNG without filter deflated by ISA-L, the background
+  writer, whose thread's CPU time is the `events_h5` stage; FFmpeg's decoding threads count as
+  `decode`): where the time goes now;
 - "pedsnn": `pedsnn.run.convert.run_jobs` as `pedsnn convert` runs it (frames decoded ahead, events
   compressed by the background writer), with 1 and 2 worker processes (2 workers: 2 clips);
 - "h5_codecs": write CPU time, read CPU time and size of the HDF5 options on the clip's events,
@@ -36,7 +36,7 @@ from ..events.convert import ConvertParams, _source_frame
 from ..events.emulate import EventEmulator, empty_events, preprocess
 from ..events.io import EventFileWriter, _rows, append_h5, read_h5, write_h5
 from ..events.render import to_source_frames
-from ..events.sequence import SOURCE_PNG, read_manifest, write_png
+from ..events.sequence import read_manifest, write_frame
 from ..events.sources import open_source
 from ..run.convert import Job, run_jobs
 from .emulator import VIDEO
@@ -152,7 +152,7 @@ def baseline_sequence(clip, out_dir, seed=0, now=False):
             if now:
                 dvs = _source_frame(emu, events, t_prev, i / src.fps)
                 t5 = clock()
-                write_png(out_dir / f"{i}.png", dvs, SOURCE_PNG)
+                write_frame(out_dir, i, dvs)
             else:
                 dvs = to_source_frames(events, np.array([t_prev, i / src.fps]), W, H)[0]
                 t5 = clock()

@@ -6,18 +6,43 @@ found on the next run). The folder itself is built under a temporary name by the
 
 import hashlib
 import json
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from ..errors import PedsnnError
 from ..infra.atomic import write_bytes
 
 MANIFEST = "manifest.json"  # the sequence manifest (the run folder's split_manifest.json is another file)
 
-# SOURCE frames hold three values in runs: no PNG filter and run-length deflate encode them in half
-# the time of cv2's default, and smaller (docs/benchmarks.md)
+# SOURCE frames hold three values in runs: for cv2, no PNG filter and run-length deflate encode them
+# in half the time of its default, and smaller (docs/benchmarks.md); encode_grey_png is faster still
 SOURCE_PNG = (cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_chunk(tag, data):
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+
+def encode_grey_png(image, level=1) -> bytes:
+    """A 2-D uint8 image as an 8-bit greyscale PNG: rows unfiltered, deflated by ISA-L (python-isal)
+    at `level`. A SOURCE frame encodes in a fifth of cv2.imencode's time at SOURCE_PNG, for a file
+    about 1.7x as large (docs/benchmarks.md#measured-choices); any PNG reader decodes it."""
+    from isal import isal_zlib
+
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim != 2 or 0 in image.shape:
+        raise PedsnnError(f"encode_grey_png: expected a non-empty 2-D uint8 image, got {image.dtype} {image.shape}")
+    h, w = image.shape
+    rows = np.zeros((h, w + 1), np.uint8)  # each row: its filter type (0, none), then its pixels
+    rows[:, 1:] = image
+    header = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)  # 8-bit greyscale, deflate, no interlace
+    return (PNG_SIGNATURE + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", isal_zlib.compress(rows, level))
+            + _png_chunk(b"IEND", b""))
 
 
 def frame_name(n, label=None):
@@ -37,7 +62,10 @@ def write_png(path, image, params=()):
 def write_frame(folder, n, image, label=None) -> str:
     """Write SOURCE frame `n` into `folder`; returns its file name."""
     name = frame_name(n, label)
-    write_png(Path(folder) / name, image, SOURCE_PNG)
+    if np.ndim(image) == 2 and np.asarray(image).dtype == np.uint8:
+        write_bytes(Path(folder) / name, encode_grey_png(image))
+    else:
+        write_png(Path(folder) / name, image, SOURCE_PNG)
     return name
 
 
