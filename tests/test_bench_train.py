@@ -16,7 +16,7 @@ def test_bench_train_and_stream_write_their_sections(tmp_path, capsys):
     assert r["emulator"] == {"kept": True}  # other sections are merged, not replaced
     t = r["train"]
     assert t["threads"] == 2 and t["batch"] == 32
-    assert t["reference_clips_per_s"] > 0 and t["fast_clips_per_s"] > 0
+    assert t["reference_clips_per_s"] > 0 and t["fast_clips_per_s"] > 0 and t["host_gflops_1thread"] > 0
     assert t["ratio"] == pytest.approx(t["fast_clips_per_s"] / t["reference_clips_per_s"], rel=1e-2)
     c = t["one_thread_cpu"]
     assert c["ratio"] == pytest.approx(c["fast_clips_per_cpu_s"] / c["reference_clips_per_cpu_s"], rel=1e-2)

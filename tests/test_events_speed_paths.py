@@ -103,6 +103,7 @@ def test_bench_convert_reports_baseline_and_pedsnn_side_by_side(monkeypatch):
     out = bench_convert.bench_convert(quick=True, n_frames=6, workers=(1,))["convert"]
     run = out["runs"][0]
     assert run["workers"] == 1 and run["frames"] == 6 and run["baseline_fps"] > 0 and run["pedsnn_fps"] > 0
+    assert len(run["pedsnn_fps_rounds"]) == out["rounds"] == 1 and min(out["host_gflops_1thread"].values()) > 0
     assert set(run["baseline_stage_share"]) == {"decode", "resize", "emulate", "render", "png", "events_h5"}
     assert abs(sum(run["baseline_stage_share"].values()) - 1) < 0.01 and run["pedsnn_jaad_minutes"] > 0
     assert set(run["pedsnn_stage_share"]) == set(run["baseline_stage_share"])

@@ -19,11 +19,14 @@ JAAD clip is) and converted to 960x540 events + SOURCE frames. Measured in one r
   length per worker, so the worker processes start once for several clips (as they do once for a
   whole dataset) and the run shows the pipeline's steady rate;
 - "ego_motion": the same with a panning camera (a dash cam's motion, 3x the events).
-Each number comes with the load average, since the host may be shared. The JAAD projection
-divides JAAD's 82,032 frames by the frames/s.
+Each timed run is repeated (3 rounds, baseline and pedsnn alternating): the median is the number,
+the rounds are beside it (`*_fps_rounds`), and so is the load average, since the host may be
+shared. The JAAD projection divides JAAD's 82,032 frames by the frames/s.
 """
 
 import os
+import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -256,29 +259,57 @@ def h5_codecs(events_path, n_events=2_000_000):
     return {"events": len(rows), "options": out}
 
 
-def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
-    """{"convert": {...}}: baseline and pedsnn frames/s with 1 and 2 workers, stage shares, codecs."""
+def _rounds(run, reps):
+    """run(r) -> (seconds, frames) for r = 0..reps-1 -> (median seconds, [seconds of each], frames)."""
+    out = [run(r) for r in range(reps)]
+    return statistics.median(sec for sec, _ in out), [sec for sec, _ in out], out[0][1]
+
+
+def _fps(frames, seconds):
+    return [round(frames / sec, 2) for sec in seconds]
+
+
+def bench_convert(quick=False, n_frames=None, workers=(1, 2), reps=None):
+    """{"convert": {...}}: baseline and pedsnn frames/s with 1 and 2 workers, stage shares, codecs.
+    Every timed run is repeated `reps` times (3; --quick 1), baseline and pedsnn alternating, and the
+    median reported beside the rounds: single runs on a shared 2-core host move by 10-15 %."""
     n_frames = n_frames or (30 if quick else 150)
+    reps = reps or (1 if quick else 3)
+    from .train import host_gflops
+
     result = {"input": f"{VIDEO.name} upscaled to {IN_SIZE[0]}x{IN_SIZE[1]} (mp4v)", "size": list(OUT_SIZE),
-              "frames_per_clip": None, "cpus": os.cpu_count(), "runs": []}
+              "frames_per_clip": None, "cpus": os.cpu_count(), "rounds": reps,
+              "host_gflops_1thread": {"before": host_gflops()}, "runs": []}
     with tempfile.TemporaryDirectory(prefix="pedsnn-bench-convert-") as tmp:
         clips = [Path(tmp) / f"clip{k}.mp4" for k in range(max(workers))]
         for c in clips:
             result["frames_per_clip"] = make_clip(c, n_frames)
+
+        def pedsnn(use, w, r, key="runs", **kw):  # one round into its own folder, removed after
+            out = Path(tmp) / f"{key}-{r}"
+            try:
+                return _run_pedsnn(use, out, w, **kw)
+            finally:
+                shutil.rmtree(out, ignore_errors=True)
+
         for w in workers:
             use = clips[:w]
             la = loadavg()
-            base_s, base = _run_baseline(use, tmp, w)
+            base_t, ped_t = [], []
+            for r in range(reps):  # alternating, so that a change of the host's load hits both alike
+                sec, base = _run_baseline(use, tmp, w)
+                base_t.append(sec)
+                sec, ped_frames = pedsnn(use, w, r)
+                ped_t.append(sec)
+            base_s, ped_s = statistics.median(base_t), statistics.median(ped_t)
             frames = sum(b["frames"] for b in base)
-            la2 = loadavg()
-            ped_s, ped_frames = _run_pedsnn(use, tmp, w)
-            la3 = loadavg()
             run = {"workers": w, "clips": w, "frames": frames,
                    "baseline_fps": round(frames / base_s, 2), "pedsnn_fps": round(ped_frames / ped_s, 2),
                    "ratio": round(base_s / ped_s, 2),
                    "pedsnn_jaad_minutes": round(JAAD_FRAMES / (ped_frames / ped_s) / 60, 1),
                    "baseline_jaad_minutes": round(JAAD_FRAMES / (frames / base_s) / 60, 1),
-                   "loadavg_before_baseline": la, "loadavg_before_pedsnn": la2, "loadavg_after": la3}
+                   "baseline_fps_rounds": _fps(frames, base_t), "pedsnn_fps_rounds": _fps(ped_frames, ped_t),
+                   "loadavg_before": la, "loadavg_after": loadavg()}
             if w == 1:
                 st = base[0]["stages"]
                 total = sum(st.values())
@@ -296,10 +327,10 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
                 run["pedsnn_stage_share"] = {k: round(v / total, 3) for k, v in now.items()}
                 run["pedsnn_stage_seconds"] = {k: round(v, 3) for k, v in now.items()}
                 if not quick:
-                    t_s, _ = _run_pedsnn(use, tmp, 1, emulator_threads=2)
-                    run["pedsnn_emulator_threads2_fps"] = round(ped_frames / t_s, 2)
-                    b_s, _ = _run_pedsnn(use, tmp, 1, codec="blosc")
-                    run["pedsnn_blosc_fps"] = round(ped_frames / b_s, 2)
+                    for key, kw in (("pedsnn_emulator_threads2_fps", {"emulator_threads": 2}),
+                                    ("pedsnn_blosc_fps", {"codec": "blosc"})):
+                        sec, _, frames_v = _rounds(lambda r: pedsnn(use, 1, r, key, **kw), reps)
+                        run[key] = round(frames_v / sec, 2)
                     run["loadavg_after_variants"] = loadavg()
             result["runs"].append(run)
         result["h5_codecs"] = h5_codecs(Path(tmp) / "base1-0" / "events.h5", 300_000 if quick else 2_000_000)
@@ -313,16 +344,21 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2)):
             for c in clips:
                 make_clip(c, jaad_len, pan)
             la = loadavg()
-            ped_s, ped_frames = _run_pedsnn(clips, Path(tmp) / key, w)
-            events = sum(read_manifest(d)["counts"]["events"] for d in (Path(tmp) / key).rglob("clip*") if d.is_dir())
-            h5_bytes = sum(f.stat().st_size for f in (Path(tmp) / key).rglob("events.h5"))
+            out = Path(tmp) / key  # the first round's output is kept to count its events and bytes
+            first = _run_pedsnn(clips, out, w)
+            sec, rounds, ped_frames = _rounds(lambda r: first if r == 0 else pedsnn(clips, w, r, key), reps)
+            events = sum(read_manifest(d)["counts"]["events"] for d in out.rglob("clip*") if d.is_dir())
+            h5_bytes = sum(f.stat().st_size for f in out.rglob("events.h5"))
+            shutil.rmtree(out, ignore_errors=True)
             result[key] = {"input": what, "workers": w, "clips": len(clips), "frames_per_clip": jaad_len,
-                           "frames": ped_frames, "pedsnn_fps": round(ped_frames / ped_s, 2),
-                           "pedsnn_jaad_minutes": round(JAAD_FRAMES / (ped_frames / ped_s) / 60, 1),
+                           "frames": ped_frames, "pedsnn_fps": round(ped_frames / sec, 2),
+                           "pedsnn_fps_rounds": _fps(ped_frames, rounds),
+                           "pedsnn_jaad_minutes": round(JAAD_FRAMES / (ped_frames / sec) / 60, 1),
                            "events_per_pixel_per_frame": round(events / (ped_frames - len(clips))
                                                                / (OUT_SIZE[0] * OUT_SIZE[1]), 3),
                            # the events.h5 files against their raw bytes (16 per row of `events`, 8 per time)
                            "events_file_fraction": round(h5_bytes / (24 * events), 4),
                            "loadavg_before": la, "loadavg_after": loadavg()}
     result["h5_codecs"]["loadavg"] = loadavg()
+    result["host_gflops_1thread"]["after"] = host_gflops()
     return {"convert": result}

@@ -136,6 +136,7 @@ def bench_train(device="cpu", quick=False, threads=2, steps=None):
             "ratio": round(fast_cps / ref_cps, 3),
             "timed_steps": timed,
             "load_average_1min": _load(),
+            "host_gflops_1thread": host_gflops(),
             "one_thread_cpu": None if cpu is None else {
                 "reference_clips_per_cpu_s": round(BATCH / cpu["reference"], 2),
                 "fast_clips_per_cpu_s": round(BATCH / cpu["fast"], 2),
@@ -277,6 +278,23 @@ def machine():
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "kernel_variant": cpp.kernel_variant(), "kernel_isa_env": os.environ.get("PEDSNN_KERNEL_ISA"),
             "torch": torch.__version__, "cpu_count": os.cpu_count()}
+
+
+def host_gflops(n=1024, reps=20):
+    """float32 GFLOP/s of an n x n matmul on one thread, now: how fast this host runs at the moment.
+    A shared host slows down by tens of percent without any load of its own (measured here: 177
+    and 129 GFLOP/s on 2 threads an hour apart), so two runs' absolute numbers compare only beside it."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        a, b = torch.randn(n, n), torch.randn(n, n)
+        a @ b
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            a @ b
+        return round(2 * n**3 * reps / (time.perf_counter() - t0) / 1e9, 1)
+    finally:
+        torch.set_num_threads(old)
 
 
 def _load():
