@@ -119,7 +119,7 @@ void build_events(const int32_t *idx_on, const int32_t *cnt_on, int64_t n_on, co
 /* m rows of an event file as its HDF5 chunks hold them before deflate (pedsnn.events.io): the
    `events` dataset [t_us, x, y, p01] (uint32, little-endian) is chunked one column at a time, so
    `rows` holds 4 chunks of m values, column c at 4mc; `times` the m float64 times of `events_t`.
-   No shuffle filter on either: libdeflate is faster on the plain values and they deflate as well.
+   No shuffle filter on either: deflate is faster on the plain values, which compress about as well.
    Rows n..m-1 (the edge chunk's padding) are zeros. Returns 0 if an event has a time outside
    0..max_t (or NaN) or a polarity other than +-1 (the caller names it). */
 int column_chunk(const uint8_t *ev, int64_t n, int64_t m, double max_t, uint8_t *rows, uint8_t *times) {
