@@ -97,11 +97,16 @@ def convert_table():
     c = load(CONVERT)["convert"]
     runs = {r["workers"]: r for r in c["runs"]}
     one = runs[1]
+    def fps(r, key):  # the median, and the rounds' range where there were several
+        rounds = r.get(f"{key}_rounds") or []
+        spread = f" ({min(rounds):.0f}–{max(rounds):.0f})" if len(rounds) > 1 else ""
+        return f"{r[key]:.1f} frames/s{spread}"
+
     L = ["| conversion, end to end | synchronous pipeline | pedsnn | ratio | all of JAAD (82,032 frames) |",
          "|---|---:|---:|---:|---:|"]
     for w, r in sorted(runs.items()):
-        L.append(f"| {w} worker{'s' if w > 1 else ''} | {r['baseline_fps']:.1f} frames/s | {r['pedsnn_fps']:.1f} "
-                 f"frames/s | {r['ratio']:.2f}× | {r['pedsnn_jaad_minutes']:.0f} min |")
+        L.append(f"| {w} worker{'s' if w > 1 else ''} | {fps(r, 'baseline_fps')} | {fps(r, 'pedsnn_fps')} "
+                 f"| {r['ratio']:.2f}× | {r['pedsnn_jaad_minutes']:.0f} min |")
     for key, name in (("pedsnn_blosc_fps", "`--events-codec blosc`"), ("pedsnn_emulator_threads2_fps", "`--emulator-threads 2`")):
         if key in one:
             L.append(f"| 1 worker, {name} | | {one[key]:.1f} frames/s | | {82032 / one[key] / 60:.0f} min |")
@@ -109,8 +114,7 @@ def convert_table():
                       ("ego_motion", "the same, a panning camera")):
         if key in c:
             r = c[key]
-            L.append(f"| {r['workers']} workers, {name} | | {r['pedsnn_fps']:.1f} frames/s | | "
-                     f"{r['pedsnn_jaad_minutes']:.0f} min |")
+            L.append(f"| {r['workers']} workers, {name} | | {fps(r, 'pedsnn_fps')} | | {r['pedsnn_jaad_minutes']:.0f} min |")
     stages = one["pedsnn_stage_seconds"]
     per = ", ".join(f"{k.replace('events_h5', 'event file')} {v / one['frames'] * 1e3:.1f}"
                     for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))
@@ -123,6 +127,10 @@ def convert_table():
           f"{per}. Event file size (fraction of the raw 24 bytes per event) at CPU seconds per million events "
           f"written: {codecs} (the smallest of the {len(other)} HDF5 filter settings measured beside them; "
           f"`h5_codecs` in the JSON has all)."]
+    if "rounds" in c:
+        host = c["host_gflops_1thread"]
+        L[-1] += (f" Frames/s: the median of {c['rounds']} rounds (their range in brackets); the host's one-thread "
+                  f"matmul ran at {host['before']:.0f} GFLOP/s before and {host['after']:.0f} after.")
     runs_h5 = [(k, c[k]) for k in ("jaad_like", "ego_motion") if "events_file_fraction" in c.get(k, {})]
     if runs_h5:
         L[-1] += " The converted event files: " + ", ".join(
