@@ -345,8 +345,8 @@ def bench_convert(quick=False, n_frames=None, workers=(1, 2), reps=None):
                 make_clip(c, jaad_len, pan)
             la = loadavg()
             out = Path(tmp) / key  # the first round's output is kept to count its events and bytes
-            first = _run_pedsnn(clips, out, w)
-            sec, rounds, ped_frames = _rounds(lambda r: first if r == 0 else pedsnn(clips, w, r, key), reps)
+            sec, rounds, ped_frames = _rounds(lambda r: _run_pedsnn(clips, out, w) if r == 0 else pedsnn(clips, w, r, key),
+                                              reps)
             events = sum(read_manifest(d)["counts"]["events"] for d in out.rglob("clip*") if d.is_dir())
             h5_bytes = sum(f.stat().st_size for f in out.rglob("events.h5"))
             shutil.rmtree(out, ignore_errors=True)
