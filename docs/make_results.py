@@ -110,10 +110,11 @@ def convert_table():
     for key, name in (("pedsnn_blosc_fps", "`--events-codec blosc`"), ("pedsnn_emulator_threads2_fps", "`--emulator-threads 2`")):
         if key in one:
             L.append(f"| 1 worker, {name} | | {one[key]:.1f} frames/s | | {82032 / one[key] / 60:.0f} min |")
-    for key, name in (("jaad_like", "JAAD's clip length (237 frames), 2 clips per worker"),
-                      ("ego_motion", "the same, a panning camera")):
+    for key in ("jaad_like", "ego_motion"):
         if key in c:
             r = c[key]
+            name = (f"JAAD's clip length ({r['frames_per_clip']} frames), {r['clips'] // r['workers']} clips per worker"
+                    if key == "jaad_like" else "the same, a panning camera")
             L.append(f"| {r['workers']} workers, {name} | | {fps(r, 'pedsnn_fps')} | | {r['pedsnn_jaad_minutes']:.0f} min |")
     stages = one["pedsnn_stage_seconds"]
     per = ", ".join(f"{k.replace('events_h5', 'event file')} {v / one['frames'] * 1e3:.1f}"

@@ -283,7 +283,7 @@ def machine():
 def host_gflops(n=1024, reps=20):
     """float32 GFLOP/s of an n x n matmul on one thread, now: how fast this host runs at the moment.
     A shared host slows down by tens of percent without any load of its own (measured here: 177
-    and 129 GFLOP/s on 2 threads an hour apart), so two runs' absolute numbers compare only beside it."""
+    and 129 GFLOP/s on 2 threads half an hour apart), so two runs' absolute numbers compare only beside it."""
     old = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
